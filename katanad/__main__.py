@@ -1,0 +1,5 @@
+import sys
+
+from katanad.cli import main
+
+sys.exit(main())

@@ -1,0 +1,56 @@
+"""``katanad`` command line: one module per sub-command, each with ``register(subparsers)``.
+
+The CLI is thin: it parses arguments, calls the library, prints. Every ``KatanadError`` becomes a
+one-line message on stderr and its exit code (2 bad input, 1 fault), never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from types import ModuleType
+
+from katanad import __version__
+from katanad.errors import EXIT_BAD_INPUT, EXIT_FAULT, KatanadError
+
+Handler = Callable[[argparse.Namespace], int]
+
+
+def _commands() -> list[ModuleType]:
+    from katanad.cli import commands
+
+    return commands.ALL
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that exits with code 2 and a one-line message, as every other bad input does."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="katanad", description="Katana 450 calibration daemon")
+    parser.add_argument("--version", action="version", version=f"katanad {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for module in _commands():
+        module.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    handler: Handler = args.handler
+    try:
+        return handler(args)
+    except KatanadError as exc:
+        print(f"katanad {args.command}: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print(f"katanad {args.command}: interrupted", file=sys.stderr)
+        return EXIT_FAULT
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,7 @@
+"""The registry of sub-commands: add a module here and it appears in ``katanad --help``."""
+
+from __future__ import annotations
+
+from types import ModuleType
+
+ALL: list[ModuleType] = []

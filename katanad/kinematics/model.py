@@ -1,0 +1,145 @@
+"""The Katana 450 kinematic model of the paper's Table 1 (DESIGN.md section 2).
+
+Parameters are one flat vector of 23 values in the order of ``PARAMETER_NAMES``, angles in degrees
+and lengths in mm, exactly as the paper's Tables 2 and 3 write them. ``thetaN`` is the joint's zero
+offset, added to the commanded joint angle; every other entry is the parameter's absolute value.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+Convention = Literal["mdh", "hayati"]
+
+
+@dataclass(frozen=True)
+class Link:
+    """One link transform from frame i-1 to frame i and where its parameters sit in the vector."""
+
+    joint: int  # 1..6; joint 6 is inactive (theta6 = 0)
+    convention: Convention
+    alpha: int  # index of alpha_{i-1}
+    a: int  # index of a_{i-1}
+    theta: int | None  # index of the theta_i zero offset (None for the inactive joint 6)
+    d: int | None  # index of d_i (modified DH only)
+    beta: int | None  # index of beta_{i-1} (Hayati only)
+
+
+PARAMETER_NAMES: tuple[str, ...] = (
+    "alpha0", "a0", "theta1", "d1",
+    "alpha1", "a1", "theta2", "d2",
+    "alpha2", "a2", "theta3", "beta2",
+    "alpha3", "a3", "theta4", "beta3",
+    "alpha4", "a4", "theta5", "d5",
+    "alpha5", "a5", "d6",
+)  # fmt: skip
+N_PARAMETERS = len(PARAMETER_NAMES)
+INDEX = {name: i for i, name in enumerate(PARAMETER_NAMES)}
+
+LINKS: tuple[Link, ...] = (
+    Link(1, "mdh", INDEX["alpha0"], INDEX["a0"], INDEX["theta1"], INDEX["d1"], None),
+    Link(2, "mdh", INDEX["alpha1"], INDEX["a1"], INDEX["theta2"], INDEX["d2"], None),
+    Link(3, "hayati", INDEX["alpha2"], INDEX["a2"], INDEX["theta3"], None, INDEX["beta2"]),
+    Link(4, "hayati", INDEX["alpha3"], INDEX["a3"], INDEX["theta4"], None, INDEX["beta3"]),
+    Link(5, "mdh", INDEX["alpha4"], INDEX["a4"], INDEX["theta5"], INDEX["d5"], None),
+    Link(6, "mdh", INDEX["alpha5"], INDEX["a5"], None, INDEX["d6"], None),
+)
+
+#: True where the parameter is an angle (degrees), False where it is a length (mm).
+IS_ANGLE: NDArray[np.bool_] = np.array(
+    [name.startswith(("alpha", "theta", "beta")) for name in PARAMETER_NAMES]
+)
+
+_NOMINAL_BY_NAME = {
+    "alpha1": 90.0,
+    "a2": 190.0,
+    "a3": 139.0,
+    "alpha4": -90.0,
+    "d5": 147.3,
+    "alpha5": 90.0,
+    "d6": 200.0,
+}
+NOMINAL: FloatArray = np.array([_NOMINAL_BY_NAME.get(name, 0.0) for name in PARAMETER_NAMES])
+NOMINAL.setflags(write=False)
+
+#: The paper's default calibrated set (its 17 parameters).
+PAPER_PARAMETERS: tuple[str, ...] = (
+    "alpha0", "theta1", "alpha1", "theta2", "alpha2", "a2", "theta3", "beta2",
+    "alpha3", "a3", "theta4", "beta3", "alpha4", "theta5", "d5", "alpha5", "d6",
+)  # fmt: skip
+
+N_JOINTS = 5
+#: Joint limits in degrees (Table 1), rows = joints 1..5, columns = (lower, upper).
+JOINT_LIMITS: FloatArray = np.array(
+    [[-169.5, 169.5], [-30.0, 102.0], [-122.5, 122.5], [-112.0, 112.0], [-168.0, 168.0]]
+)
+JOINT_LIMITS.setflags(write=False)
+
+#: Paper's Table 2 (standard identification): the errors of a real Katana 450. The emulator and
+#: the paper reproduction use it as the "true" arm.
+PAPER_TABLE2: Mapping[str, float] = {
+    "alpha0": 0.0,
+    "theta1": -0.061,
+    "alpha1": 89.92,
+    "theta2": 0.0232,
+    "alpha2": 0.003,
+    "a2": 190.003,
+    "theta3": -0.057,
+    "beta2": 0.0021,
+    "alpha3": 0.007,
+    "a3": 139.01,
+    "theta4": 0.0641,
+    "beta3": 0.0013,
+    "alpha4": -90.01,
+    "theta5": -0.121,
+    "d5": 147.302,
+    "alpha5": 90.03,
+    "d6": 200.001,
+}
+
+
+class ParameterError(ValueError):
+    """A parameter set that does not name the model's parameters correctly."""
+
+
+def parameters_from_mapping(values: Mapping[str, float], base: FloatArray = NOMINAL) -> FloatArray:
+    """A full parameter vector: ``base`` with the named entries replaced.
+
+    Unknown names are an error, so a typo in a file never silently leaves a parameter at nominal.
+    """
+    unknown = sorted(set(values) - set(PARAMETER_NAMES))
+    if unknown:
+        raise ParameterError(f"unknown parameter name(s): {', '.join(unknown)}")
+    out = np.array(base, dtype=float)
+    for name, value in values.items():
+        out[INDEX[name]] = float(value)
+    return out
+
+
+def parameters_to_mapping(params: FloatArray) -> dict[str, float]:
+    """The parameter vector as ``{name: value}`` in the model's order."""
+    return {name: float(v) for name, v in zip(PARAMETER_NAMES, params, strict=True)}
+
+
+def indices_of(names: tuple[str, ...] | list[str]) -> NDArray[np.intp]:
+    """Positions of the named parameters in the vector (an error names any unknown one)."""
+    unknown = [n for n in names if n not in INDEX]
+    if unknown:
+        raise ParameterError(f"unknown parameter name(s): {', '.join(unknown)}")
+    return np.array([INDEX[n] for n in names], dtype=np.intp)
+
+
+def within_limits(q_deg: FloatArray, margin_deg: float = 0.0) -> NDArray[np.bool_]:
+    """Per configuration (rows of ``q_deg``), whether all five joints are inside the limits."""
+    q = np.atleast_2d(q_deg)
+    lower = JOINT_LIMITS[:, 0] + margin_deg
+    upper = JOINT_LIMITS[:, 1] - margin_deg
+    ok: NDArray[np.bool_] = np.all((q >= lower) & (q <= upper), axis=-1)
+    return ok
