@@ -47,6 +47,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KatanadError as exc:
         print(f"katanad {args.command}: {exc}", file=sys.stderr)
         return exc.exit_code
+    except BrokenPipeError:  # output piped into `head` and closed early: not an error
+        sys.stderr.close()
+        return 0
     except KeyboardInterrupt:
         print(f"katanad {args.command}: interrupted", file=sys.stderr)
         return EXIT_FAULT

@@ -4,4 +4,6 @@ from __future__ import annotations
 
 from types import ModuleType
 
-ALL: list[ModuleType] = []
+from katanad.cli import calibrate, influence
+
+ALL: list[ModuleType] = [calibrate, influence]

@@ -70,10 +70,14 @@ def _prepare(q_deg: FloatArray, params: FloatArray) -> tuple[FloatArray, FloatAr
     return q, p
 
 
+Step = tuple[int, bool, FloatArray, FloatArray]
+
+
 def _walk(
     q_deg: FloatArray, params: FloatArray, record_axes: bool
-) -> tuple[ToolPose, list[tuple[int, bool, FloatArray, FloatArray]]]:
-    """Walk the chain; optionally record (parameter index, is_rotation, axis, origin) per step."""
+) -> tuple[ToolPose, list[Step], list[FloatArray]]:
+    """Walk the chain; returns the tool pose, the link frames' origins and, if asked, per
+    elementary step (parameter index, is_rotation, unit axis, point on the axis)."""
     q, p = _prepare(q_deg, params)
     n = q.shape[0]
 
@@ -85,7 +89,8 @@ def _walk(
     y = np.tile([0.0, 1.0, 0.0], (n, 1))
     z = np.tile([0.0, 0.0, 1.0], (n, 1))
     origin = np.zeros((n, 3))
-    steps: list[tuple[int, bool, FloatArray, FloatArray]] = []
+    steps: list[Step] = []
+    origins: list[FloatArray] = []
 
     for link in LINKS:
         # Rx(alpha_{i-1}): x is unchanged.
@@ -111,8 +116,9 @@ def _walk(
             if record_axes:
                 steps.append((link.d, False, z, origin))
             origin = origin + value(link.d) * z
+        origins.append(origin)
 
-    return ToolPose(origin, np.stack([x, y, z], axis=-1)), steps
+    return ToolPose(origin, np.stack([x, y, z], axis=-1)), steps, origins
 
 
 def forward_kinematics(q_deg: FloatArray, params: FloatArray = NOMINAL) -> ToolPose:
@@ -121,15 +127,21 @@ def forward_kinematics(q_deg: FloatArray, params: FloatArray = NOMINAL) -> ToolP
     ``params`` is one parameter vector (23,) shared by all configurations, or one per
     configuration (N, 23), which lets per-pose identification run for all poses at once.
     """
-    pose, _ = _walk(q_deg, params, record_axes=False)
+    pose, _, _ = _walk(q_deg, params, record_axes=False)
     return pose
+
+
+def frame_origins(q_deg: FloatArray, params: FloatArray = NOMINAL) -> FloatArray:
+    """Origins of link frames 1..6 (N, 6, 3) in mm: where the arm's body is, for clearance."""
+    _, _, origins = _walk(q_deg, params, record_axes=False)
+    return np.stack(origins, axis=1)
 
 
 def linearise(
     q_deg: FloatArray, params: FloatArray = NOMINAL, orientation: bool = False
 ) -> Linearisation:
     """Tool pose and the analytic Jacobian d(pose)/d(parameters) at each configuration."""
-    pose, steps = _walk(q_deg, params, record_axes=True)
+    pose, steps, _ = _walk(q_deg, params, record_axes=True)
     n = pose.position.shape[0]
     rows = 6 if orientation else 3
     jac = np.zeros((n, rows, N_PARAMETERS))
@@ -158,5 +170,5 @@ def _euler_rates(rotation: FloatArray, omega: FloatArray) -> FloatArray:
     basis[:, 0, 1] = np.cos(phi)
     basis[:, 1, 1] = np.sin(phi)
     basis[:, :, 2] = rotation[:, :, 2]
-    rates: FloatArray = np.linalg.solve(basis, omega) / DEG
-    return rates
+    rates = np.linalg.solve(basis, omega) / DEG
+    return np.asarray(rates, dtype=np.float64)

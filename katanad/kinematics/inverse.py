@@ -104,21 +104,27 @@ def inverse_kinematics(
     q = _pick_branch(_closed_form_branches(targets, pitch, roll), margin_deg)
 
     solvable = np.all(np.isfinite(q), axis=1)
-    qs = q[solvable]
+    qs = q[solvable].copy()
     goal = targets[solvable]
     residual = np.full(n, np.inf)
-    for _ in range(max_iterations):
-        lin = linearise(qs, params)
-        error = goal - lin.pose.position
-        residual[solvable] = np.linalg.norm(error, axis=1)
-        if np.all(residual[solvable] < tolerance_mm):
+    active = np.ones(len(qs), dtype=bool)
+    for _ in range(max_iterations + 1):
+        lin = linearise(qs[active], params)
+        error = goal[active] - lin.pose.position
+        norm = np.linalg.norm(error, axis=1)
+        residual[np.flatnonzero(solvable)[active]] = norm
+        still = norm >= tolerance_mm
+        if not still.any():
             break
-        j1, j2, j3, j4 = (lin.jacobian[:, :, c] for c in _JOINT_COLUMNS)
-        # Unknowns q1, q2, q3 with q4 = pitch - q2 - q3 so the pitch stays as asked.
-        step = np.linalg.solve(np.stack([j1, j2 - j4, j3 - j4], axis=-1), error[..., None])[..., 0]
-        qs = qs.copy()
-        qs[:, :3] += step
-        qs[:, 3] = wrap_degrees(pitch[solvable] - qs[:, 1] - qs[:, 2])
+        j1, j2, j3, j4 = (lin.jacobian[still][:, :, c] for c in _JOINT_COLUMNS)
+        # Unknowns q1, q2, q3 with q4 = pitch - q2 - q3 so the pitch stays as asked; the
+        # pseudo-inverse keeps a singular configuration (stretched arm) from blowing up.
+        basis = np.stack([j1, j2 - j4, j3 - j4], axis=-1)
+        step = (np.linalg.pinv(basis) @ error[still][..., None])[..., 0]
+        rows = np.flatnonzero(active)[still]
+        qs[rows, :3] += step
+        qs[rows, 3] = wrap_degrees(pitch[solvable][rows] - qs[rows, 1] - qs[rows, 2])
+        active[np.flatnonzero(active)[~still]] = False
     q[solvable] = qs
     ok = solvable & (residual < tolerance_mm) & within_limits(q, margin_deg)
     return IKResult(q, ok, residual)

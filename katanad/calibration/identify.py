@@ -1,0 +1,230 @@
+"""``identify``: one entry point for the three methods, and the report every method gives.
+
+Flow: the candidate parameters (the paper's 17 by default, optionally the six base-transform
+parameters) go through the rank analysis at the arm's design geometry (dependencies there are
+structural, and testing at a slightly-off estimate would only turn them into ill-conditioning);
+the chosen method identifies the kept ones from the calibration poses; poses whose residual is
+far beyond the others are reported as outliers and, if asked, removed and the fit repeated;
+standard errors come from the final Jacobian (sigma^2 = SSR / (m - p)); the result is checked
+on the held-out validation poses against the start parameters (the paper's Table 4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from katanad.calibration.identifiability import DEFAULT_TOLERANCE, Identifiability, analyse
+from katanad.calibration.methods import PaperOptions, residuals, solve_lm, solve_per_pose
+from katanad.calibration.problem import (
+    BASE_NAMES,
+    EXTENDED_NAMES,
+    Measurements,
+    extend,
+    linearise_extended,
+    rotation_vector_matrix,
+)
+from katanad.errors import InputError
+from katanad.kinematics.forward import euler_zxz, forward_kinematics, wrap_degrees
+from katanad.kinematics.model import (
+    N_PARAMETERS,
+    NOMINAL,
+    PAPER_PARAMETERS,
+    PARAMETER_NAMES,
+    FloatArray,
+    indices_of,
+    parameters_to_mapping,
+)
+
+Method = Literal["lm", "standard", "influence"]
+METHODS: tuple[Method, ...] = ("lm", "standard", "influence")
+
+
+class IdentificationError(InputError):
+    """The data cannot support the requested identification (too few poses, bad option)."""
+
+
+@dataclass(frozen=True)
+class Options:
+    """What to identify and how. Defaults: ``lm`` on the paper's 17, surveyed base."""
+
+    method: Method = "lm"
+    candidates: tuple[str, ...] = PAPER_PARAMETERS
+    identify_base: bool = False
+    rank_tolerance: float = DEFAULT_TOLERANCE
+    paper: PaperOptions = field(default_factory=PaperOptions)
+    reject_outliers: bool = False
+    outlier_factor: float = 5.0  # x the median pose residual
+    outlier_floor_mm: float = 0.05  # never flag a pose below this residual
+
+
+@dataclass(frozen=True)
+class Outlier:
+    pose_id: str
+    residual_mm: float
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    method: Method
+    vector: FloatArray  # the 29-vector: 23 kinematic parameters then the base transform
+    identifiability: Identifiability
+    std_errors: dict[str, float]
+    calibration_poses: int
+    calibration_error: dict[str, dict[str, float]]  # mean errors before/after on the fit poses
+    validation: dict[str, Any] | None
+    outliers: list[Outlier]
+    rejected: list[str]
+    iterations: int
+
+    @property
+    def parameters(self) -> FloatArray:
+        params: FloatArray = self.vector[:N_PARAMETERS]
+        return params
+
+    @property
+    def base(self) -> FloatArray:
+        base: FloatArray = self.vector[N_PARAMETERS:]
+        return base
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``katanad calibrate --json`` object of DESIGN.md section 5 (plus extra keys)."""
+        report: dict[str, Any] = {
+            "method": self.method,
+            "parameters": parameters_to_mapping(self.parameters),
+            "identified": [n for n in self.identifiability.identified if n in PARAMETER_NAMES],
+            "fixed": [n for n in PARAMETER_NAMES if n not in self.identifiability.identified],
+            "std_errors": self.std_errors,
+            "validation": self.validation,
+            "observability": self.identifiability.observability(),
+            "dependencies": [
+                {"parameter": d.name, "partners": d.partners, "why": d.describe()}
+                for d in self.identifiability.dependencies
+            ],
+            "calibration": {"poses": self.calibration_poses, **self.calibration_error},
+            "outliers": [
+                {"pose_id": o.pose_id, "residual_mm": o.residual_mm} for o in self.outliers
+            ],
+            "rejected": self.rejected,
+            "iterations": self.iterations,
+        }
+        base_identified = [n for n in self.identifiability.identified if n in BASE_NAMES]
+        if base_identified:
+            report["base_transform"] = dict(zip(BASE_NAMES, map(float, self.base), strict=True))
+        return report
+
+
+def pose_errors(data: Measurements, x: FloatArray) -> dict[str, float]:
+    """Mean absolute errors over the poses: |dX| |dY| |dZ| |dP| (mm), and ZXZ angles if measured."""
+    error = residuals(data, x)
+    out = {
+        "dx": float(np.abs(error[:, 0]).mean()),
+        "dy": float(np.abs(error[:, 1]).mean()),
+        "dz": float(np.abs(error[:, 2]).mean()),
+        "dp": float(np.linalg.norm(error, axis=1).mean()),
+    }
+    if data.orientation_deg is not None:
+        base_rotation, _ = rotation_vector_matrix(x[N_PARAMETERS + 3 :])
+        modelled = euler_zxz(
+            base_rotation @ forward_kinematics(data.q_deg, x[:N_PARAMETERS]).rotation
+        )
+        angle = np.abs(wrap_degrees(data.orientation_deg - modelled)).mean(axis=0)
+        out.update({"dphi": float(angle[0]), "dtheta": float(angle[1]), "dpsi": float(angle[2])})
+    return out
+
+
+def _candidate_indices(options: Options) -> list[str]:
+    names = list(options.candidates)
+    indices_of(names)  # refuses unknown names
+    if options.identify_base:
+        if options.method != "lm":
+            raise IdentificationError(
+                "base-transform identification is available with method lm only"
+            )
+        names += list(BASE_NAMES)
+    return names
+
+
+def _std_errors(data: Measurements, x: FloatArray, free: list[int]) -> dict[str, float]:
+    """Standard errors of the identified parameters from sigma^2 (J^T J)^-1."""
+    _, jac = linearise_extended(data.q_deg, x)
+    j = jac[:, :, free].reshape(-1, len(free))
+    ssr = float(np.sum(residuals(data, x) ** 2))
+    dof = j.shape[0] - j.shape[1]
+    covariance = ssr / dof * np.linalg.pinv(j.T @ j)
+    return {
+        EXTENDED_NAMES[i]: float(np.sqrt(max(covariance[k, k], 0.0))) for k, i in enumerate(free)
+    }
+
+
+def _outliers(data: Measurements, x: FloatArray, options: Options) -> list[Outlier]:
+    norm = np.linalg.norm(residuals(data, x), axis=1)
+    limit = max(options.outlier_factor * float(np.median(norm)), options.outlier_floor_mm)
+    return [Outlier(data.pose_id[i], float(norm[i])) for i in np.flatnonzero(norm > limit)]
+
+
+def identify(
+    calibration: Measurements,
+    validation: Measurements | None = None,
+    options: Options | None = None,
+    start: FloatArray = NOMINAL,
+) -> CalibrationResult:
+    """Identify the parameter errors from ``calibration`` poses; check on ``validation``."""
+    options = options or Options()
+    if options.method not in METHODS:
+        raise IdentificationError(
+            f"unknown method {options.method!r}; expected one of {', '.join(METHODS)}"
+        )
+    names = _candidate_indices(options)
+    x0 = extend(np.asarray(start, dtype=float))
+    data = calibration
+    rejected: list[str] = []
+    while True:
+        if 3 * len(data) <= len(names):
+            raise IdentificationError(
+                f"fewer poses than parameters: {len(data)} calibration pose(s) give "
+                f"{3 * len(data)} equations for {len(names)} candidate parameters; "
+                f"need at least {len(names) // 3 + 1} poses"
+            )
+        _, design_jac = linearise_extended(data.q_deg, extend(NOMINAL))
+        columns = [EXTENDED_NAMES.index(n) for n in names]
+        analysis = analyse(
+            design_jac[:, :, columns].reshape(-1, len(columns)),
+            names,
+            len(data),
+            options.rank_tolerance,
+        )
+        free = np.array([EXTENDED_NAMES.index(n) for n in analysis.identified], dtype=np.intp)
+        if options.method == "lm":
+            x, iterations = solve_lm(data, x0, free)
+        else:
+            weighted = options.method == "influence"
+            x, iterations = solve_per_pose(data, x0, free, weighted, options.paper)
+        outliers = _outliers(data, x, options)
+        if not (options.reject_outliers and outliers):
+            break
+        rejected += [o.pose_id for o in outliers]
+        keep = ~np.isin(np.asarray(data.pose_id, dtype=object), [o.pose_id for o in outliers])
+        data = data.subset(keep)
+
+    validation_report = None
+    if validation is not None and len(validation):
+        validation_report = {
+            "poses": len(validation),
+            "before": pose_errors(validation, x0),
+            "after": pose_errors(validation, x),
+        }
+    return CalibrationResult(
+        method=options.method,
+        vector=x,
+        identifiability=analysis,
+        std_errors=_std_errors(data, x, list(free)),
+        calibration_poses=len(data),
+        calibration_error={"before": pose_errors(data, x0), "after": pose_errors(data, x)},
+        validation=validation_report,
+        outliers=outliers,
+        rejected=rejected,
+        iterations=iterations,
+    )

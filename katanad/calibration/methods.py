@@ -1,0 +1,123 @@
+"""The three identification methods, on the 29-vector of ``problem.py``.
+
+Each takes the calibration measurements, the start vector and the indices of the parameters to
+identify (the identifiable subset, found by ``identifiability.analyse``) and returns the
+identified vector and the number of iterations it took.
+
+``lm``: one global least-squares problem over all poses, Levenberg-Marquardt (MINPACK) with the
+analytic Jacobian and column scaling (``x_scale="jac"``).
+
+``standard`` (paper eq. 6) and ``influence`` (paper eqs. 7-8): every pose gets its own copy of the
+parameters and is iterated on its own until its position error is below the tracker's
+resolution (``tolerance_mm``) or ``max_iterations``: ``dE = J^T (J J^T)^-1 dP`` (the minimum-norm
+correction, via the pseudo-inverse), and for ``influence`` ``dE = C k * J^T (J J^T)^-1 dP`` with
+the pose's influence vector k, so at each pose the correction goes preferentially to the
+parameters that matter there. All poses iterate together as one batch. The per-pose sets are
+then combined into one (``combine``: the element-wise ``mean``, or ``median``), which the paper
+calls the set that best fits all poses. ``passes`` > 1 restarts every pose from the combined
+set; each pass is one Cimmino-style sweep, so many passes tend to the least-squares solution.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import least_squares
+
+from katanad.calibration.influence import influence
+from katanad.calibration.problem import Measurements, linearise_extended, predict
+from katanad.kinematics.model import N_PARAMETERS, FloatArray
+
+Indices = NDArray[np.intp]
+
+
+@dataclass(frozen=True)
+class PaperOptions:
+    """Options of the paper's per-pose methods (defaults follow the paper)."""
+
+    tolerance_mm: float = 0.01
+    max_iterations: int = 500
+    gain: float = 0.5  # the paper's C < 1, influence method only
+    passes: int = 1
+    combine: Literal["mean", "median"] = "mean"
+
+
+def solve_lm(data: Measurements, start: FloatArray, free: Indices) -> tuple[FloatArray, int]:
+    """Global Levenberg-Marquardt over all poses; returns the vector and function evaluations."""
+    cache: dict[bytes, tuple[FloatArray, FloatArray]] = {}
+
+    def full(sub: FloatArray) -> FloatArray:
+        x = start.copy()
+        x[free] = sub
+        return x
+
+    def evaluate(sub: FloatArray) -> tuple[FloatArray, FloatArray]:
+        key = sub.tobytes()
+        if key not in cache:
+            cache.clear()
+            position, jac = linearise_extended(data.q_deg, full(sub))
+            cache[key] = (
+                (position - data.position_mm).ravel(),
+                jac[:, :, free].reshape(-1, free.size),
+            )
+        return cache[key]
+
+    fit = least_squares(
+        lambda s: evaluate(s)[0],
+        start[free],
+        jac=lambda s: evaluate(s)[1],
+        method="lm",
+        x_scale="jac",
+        xtol=1e-12,
+        ftol=1e-12,
+        gtol=1e-12,
+    )
+    return full(fit.x), int(fit.nfev)
+
+
+def solve_per_pose(
+    data: Measurements,
+    start: FloatArray,
+    free: Indices,
+    weighted: bool,
+    options: PaperOptions,
+) -> tuple[FloatArray, int]:
+    """The paper's per-pose iteration, ``standard`` (weighted False) or ``influence``."""
+    x = start.copy()
+    iterations = 0
+    n = len(data)
+    for _ in range(options.passes):
+        per_pose = np.tile(x, (n, 1))
+        gain, weights = 1.0, np.ones((n, free.size))
+        if weighted:
+            # Influence vector of each pose at this pass's start, over the identified parameters.
+            kin = free[free < N_PARAMETERS]
+            k = influence(data.q_deg, x[:N_PARAMETERS]).displacement_mm[:, kin]
+            weights = k / k.max(axis=1, keepdims=True)
+            gain = options.gain
+        active = np.ones(n, dtype=bool)
+        for _ in range(options.max_iterations):
+            position, jac = linearise_extended(data.q_deg[active], per_pose[active])
+            error = data.position_mm[active] - position
+            converged = np.linalg.norm(error, axis=1) < options.tolerance_mm
+            rows = np.flatnonzero(active)[~converged]
+            active[np.flatnonzero(active)[converged]] = False
+            if rows.size == 0:
+                break
+            j = jac[~converged][:, :, free]
+            step = (np.linalg.pinv(j) @ error[~converged][..., None])[..., 0]
+            per_pose[rows[:, None], free] += gain * weights[rows] * step
+            iterations += 1
+        combine = np.median if options.combine == "median" else np.mean
+        x = x.copy()
+        x[free] = combine(per_pose[:, free], axis=0)
+    return x, iterations
+
+
+def residuals(data: Measurements, x: FloatArray) -> FloatArray:
+    """Measured minus modelled positions (N, 3)."""
+    error: FloatArray = data.position_mm - predict(data.q_deg, x)
+    return error

@@ -1,0 +1,135 @@
+"""``katanad calibrate FILE``: identify the parameter errors from recorded measurements."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from katanad.calibration.identify import METHODS, IdentificationError, Options, identify
+from katanad.calibration.methods import PaperOptions
+from katanad.calibration.problem import Measurements
+from katanad.errors import InputError
+from katanad.interchange.csv import read_measurements
+from katanad.interchange.params import read_parameters, write_parameters
+from katanad.kinematics.model import NOMINAL, PAPER_PARAMETERS, PARAMETER_NAMES, FloatArray
+from katanad.report import calibration_report
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("calibrate", help="identify kinematic parameter errors from a CSV or MCAP")
+    p.add_argument("file", type=Path, help="measurement CSV (DESIGN.md section 5) or campaign MCAP")
+    p.add_argument("--method", default="lm", choices=[*METHODS, "all"])
+    p.add_argument("--validate", type=Path, help="separate validation CSV")
+    p.add_argument(
+        "--holdout",
+        type=float,
+        default=None,
+        help="seeded fraction held out (default 0.2 when no split)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the holdout draw")
+    p.add_argument(
+        "--parameters", default="paper", help="candidates: 'paper' (17), 'all' (23) or a comma list"
+    )
+    p.add_argument(
+        "--identify-base",
+        action="store_true",
+        help="also identify the tracker-to-base transform (lm)",
+    )
+    p.add_argument(
+        "--start",
+        type=Path,
+        help="parameter YAML to start from and compare against (default nominal)",
+    )
+    p.add_argument(
+        "--reject-outliers", action="store_true", help="drop poses flagged as outliers and refit"
+    )
+    p.add_argument("--gain", type=float, default=0.5, help="the paper's C for the influence method")
+    p.add_argument(
+        "--tolerance", type=float, default=0.01, help="per-pose stop, mm (paper methods)"
+    )
+    p.add_argument(
+        "--max-iterations", type=int, default=500, help="per-pose iteration cap (paper methods)"
+    )
+    p.add_argument(
+        "--passes", type=int, default=1, help="restarts from the combined set (paper methods)"
+    )
+    p.add_argument(
+        "--combine", default="mean", choices=["mean", "median"], help="per-pose sets -> one"
+    )
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--out", type=Path, help="write the identified parameter set as YAML")
+    p.set_defaults(handler=run)
+
+
+def _candidates(text: str) -> tuple[str, ...]:
+    if text == "paper":
+        return PAPER_PARAMETERS
+    if text == "all":
+        return PARAMETER_NAMES
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in PARAMETER_NAMES]
+    if unknown or not names:
+        raise InputError(f"--parameters: unknown name(s) {', '.join(unknown) or '(none given)'}")
+    return names
+
+
+def _split(args: argparse.Namespace) -> tuple[Measurements, Measurements | None]:
+    if args.file.suffix.lower() == ".mcap":
+        raise InputError(
+            f"{args.file}: reading campaign MCAP recordings is not available yet; export a CSV"
+        )
+    table = read_measurements(args.file)
+    data = table.measurements
+    if args.validate is not None:
+        return data, read_measurements(args.validate).measurements
+    labels = np.array(table.split)
+    if (labels == "valid").any() and args.holdout is None:
+        return data.subset(labels != "valid"), data.subset(labels == "valid")
+    fraction = 0.2 if args.holdout is None else args.holdout
+    if not 0.0 <= fraction < 1.0:
+        raise InputError(f"--holdout: expected a fraction in [0, 1), got {fraction:g}")
+    held = np.zeros(len(data), dtype=bool)
+    held[np.random.default_rng(args.seed).permutation(len(data))[: round(fraction * len(data))]] = (
+        True
+    )
+    return data.subset(~held), (data.subset(held) if held.any() else None)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.gain <= 0 or args.tolerance <= 0 or args.max_iterations < 1 or args.passes < 1:
+        raise InputError("--gain and --tolerance must be > 0, --max-iterations and --passes >= 1")
+    calibration, validation = _split(args)
+    start: FloatArray = read_parameters(args.start) if args.start else NOMINAL
+    paper = PaperOptions(args.tolerance, args.max_iterations, args.gain, args.passes, args.combine)
+    methods = METHODS if args.method == "all" else (args.method,)
+    candidates = _candidates(args.parameters)
+    options = [
+        Options(
+            method,
+            candidates,
+            args.identify_base,
+            paper=paper,
+            reject_outliers=args.reject_outliers,
+        )
+        for method in methods
+    ]
+    try:
+        results = [identify(calibration, validation, o, start) for o in options]
+    except IdentificationError as exc:
+        raise InputError(f"{args.file}: {exc}") from None
+    if args.json:
+        if len(results) == 1:
+            print(json.dumps(results[0].to_json(), indent=1))
+        else:
+            print(json.dumps({"methods": {r.method: r.to_json() for r in results}}, indent=1))
+    else:
+        print(calibration_report(results))
+    if args.out is not None:
+        best = results[0]
+        write_parameters(
+            args.out, best.parameters, {"method": best.method, "input": str(args.file)}
+        )
+    return 0

@@ -1,0 +1,59 @@
+"""``katanad influence``: how much each parameter moves the tool over a pose set (Figure 3)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from katanad.calibration.influence import Influence, influence
+from katanad.interchange.csv import read_joint_angles
+from katanad.kinematics.model import PARAMETER_NAMES
+from katanad.poses.iso9283 import cube_poses
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("influence", help="parameter influence on the tool position (paper Fig. 3)")
+    p.add_argument(
+        "--poses", type=Path, help="CSV with q1..q5 (default: the 118 ISO 9283 cube poses)"
+    )
+    p.add_argument(
+        "--json", action="store_true", help="print {poses, influence: {name: {mean, max}}}"
+    )
+    p.add_argument("--plot", type=Path, help="write the bar chart (PNG)")
+    p.set_defaults(handler=run)
+
+
+def plot_influence(result: Influence, path: Path, poses: int) -> None:
+    """Figure 3: mean influence per parameter as bars, the maximum as a marker."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(11, 4.5), layout="constrained")
+    x = range(len(PARAMETER_NAMES))
+    ax.bar(x, result.mean_mm, color="#4c72b0", label="mean")
+    ax.plot(x, result.max_mm, "_", color="#c44e52", markersize=14, markeredgewidth=2, label="max")
+    ax.set_xticks(list(x), PARAMETER_NAMES, rotation=60)
+    ax.set_ylabel("tool displacement, mm")
+    ax.set_title(f"Influence of +0.05 deg / +0.1 mm per parameter over {poses} poses")
+    ax.legend()
+    ax.grid(axis="y", alpha=0.3)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run(args: argparse.Namespace) -> int:
+    q = read_joint_angles(args.poses) if args.poses else cube_poses().q_deg
+    result = influence(q)
+    if args.json:
+        print(json.dumps({"poses": int(q.shape[0]), "influence": result.summary()}, indent=1))
+    else:
+        print(f"influence over {q.shape[0]} poses (tool displacement, mm)")
+        print(f"{'parameter':<10}{'mean':>10}{'max':>10}")
+        for name, m, x in zip(PARAMETER_NAMES, result.mean_mm, result.max_mm, strict=True):
+            print(f"{name:<10}{m:>10.4f}{x:>10.4f}")
+    if args.plot is not None:
+        plot_influence(result, args.plot, int(q.shape[0]))
+    return 0

@@ -1,0 +1,167 @@
+"""Measurement poses in the largest ISO 9283 cube of the Katana 450's workspace.
+
+ISO 9283 places its test poses in the largest axis-aligned cube that fits in the robot's working
+space. How the cube is found here:
+
+1. Reachability is a property of (horizontal distance rho, height z) alone: joint 1 spins the
+   rest of the arm about the base z axis, and for targets in front of the robot
+   (+x half space, the cube's near face ``front_clearance_mm`` out)
+   its +-169.5 deg range is never the binding limit. So a 2-D map ``reachable[rho, z]`` is
+   computed once: a cell is reachable when some wrist orientation from a grid (pitch x roll)
+   has an inverse-kinematics solution inside the joint limits (less a margin) whose tool point,
+   wrist and forearm all stay above the floor plus a clearance.
+2. An axis-aligned cube of side s in front of the robot covers, in the (rho, z) plane, the
+   rectangle from its nearest to its farthest horizontal distance; that rectangle is smallest
+   when the cube is centred on the x axis. So for each candidate side, every (x0, z0) placement
+   is tested at once with a 2-D prefix sum of unreachable cells, and the largest side that has
+   a placement wins (the placement nearest the middle of the feasible ones).
+3. Poses are placed in the cube (shrunk by ISO 9283's 10 % of the diagonal from the corners,
+   here as a margin on each face) by a seeded Latin hypercube, and each gets a wrist
+   orientation drawn from the ones that reach it, so orientations vary from pose to pose as
+   identification needs.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.stats import qmc
+
+from katanad.kinematics.forward import frame_origins
+from katanad.kinematics.inverse import inverse_kinematics
+from katanad.kinematics.model import NOMINAL, FloatArray, parameters_to_mapping
+
+#: The table the arm stands on, in the nominal base frame: the structural base sits 201.5 mm below.
+FLOOR_Z_MM = -201.5
+_P = parameters_to_mapping(NOMINAL)
+
+
+@dataclass(frozen=True)
+class WorkspaceLimits:
+    """What counts as reachable when placing poses."""
+
+    floor_clearance_mm: float = 50.0
+    joint_margin_deg: float = 5.0
+    pitch_grid_deg: tuple[float, ...] = tuple(np.arange(-90.0, 91.0, 15.0))
+    roll_grid_deg: tuple[float, ...] = tuple(np.arange(-150.0, 151.0, 30.0))
+    cell_mm: float = 20.0
+    #: The cube's nearest face is at least this far in front of the base axis (+x).
+    front_clearance_mm: float = 100.0
+
+
+@dataclass(frozen=True)
+class Cube:
+    """An axis-aligned cube: its minimum corner and side, in mm, nominal base frame."""
+
+    corner: FloatArray
+    side: float
+
+    @property
+    def centre(self) -> FloatArray:
+        centre: FloatArray = self.corner + self.side / 2
+        return centre
+
+
+@dataclass(frozen=True)
+class PoseSet:
+    """Joint configurations (N, 5) and the tool targets (N, 3) they reach, with the cube."""
+
+    q_deg: FloatArray
+    targets_mm: FloatArray
+    cube: Cube
+
+
+def _orientation_grid(limits: WorkspaceLimits) -> tuple[FloatArray, FloatArray]:
+    pitch, roll = np.meshgrid(limits.pitch_grid_deg, limits.roll_grid_deg, indexing="ij")
+    return pitch.ravel(), roll.ravel()
+
+
+def _feasible(
+    targets: FloatArray, pitch: FloatArray, roll: FloatArray, limits: WorkspaceLimits
+) -> tuple[NDArray[np.bool_], FloatArray]:
+    """For each target x orientation: solved inside limits and above the floor; and the joints."""
+    n, k = targets.shape[0], pitch.size
+    tiled = np.repeat(targets, k, axis=0)
+    result = inverse_kinematics(
+        tiled, np.tile(pitch, n), np.tile(roll, n), margin_deg=limits.joint_margin_deg
+    )
+    ok = result.ok.copy()
+    floor = FLOOR_Z_MM + limits.floor_clearance_mm
+    if ok.any():
+        # Forearm (joint 4), wrist (joint 5) and tool point must all clear the floor.
+        origins = frame_origins(result.q[ok], NOMINAL)[:, 3:, 2]
+        ok[ok] = np.all(origins > floor, axis=1)
+    return ok.reshape(n, k), result.q.reshape(n, k, 5)
+
+
+def reachability_map(limits: WorkspaceLimits) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """Cell centres in rho and z (mm) and whether each (rho, z) cell is reachable."""
+    reach = _P["a2"] + _P["a3"] + np.hypot(_P["d5"], _P["d6"])  # fully stretched
+    rho = np.arange(0.0, reach + limits.cell_mm, limits.cell_mm)
+    z = np.arange(FLOOR_Z_MM + limits.floor_clearance_mm, reach + limits.cell_mm, limits.cell_mm)
+    grid_rho, grid_z = np.meshgrid(rho, z, indexing="ij")
+    targets = np.stack([grid_rho.ravel(), np.zeros(grid_rho.size), grid_z.ravel()], axis=1)
+    pitch, roll = _orientation_grid(limits)
+    ok, _ = _feasible(targets, pitch, roll, limits)
+    return rho, z, ok.any(axis=1).reshape(grid_rho.shape)
+
+
+@functools.lru_cache(maxsize=8)
+def largest_cube(limits: WorkspaceLimits | None = None) -> Cube:
+    """The largest axis-aligned cube of reachable tool positions in front of the robot."""
+    limits = limits or WorkspaceLimits()
+    rho, z, reachable = reachability_map(limits)
+    cell = limits.cell_mm
+    # blocked[i, j] = number of unreachable cells with rho index < i and z index < j.
+    blocked = np.zeros((rho.size + 1, z.size + 1), dtype=np.int64)
+    blocked[1:, 1:] = np.cumsum(np.cumsum(~reachable, axis=0), axis=1)
+
+    for n in range(min(rho.size, z.size), 1, -1):
+        side = n * cell
+        # Placement (i, j): nearest distance rho[i], bottom z[j]; covers rho cells [i, hi).
+        hi = np.ceil(np.hypot(rho + side, side / 2) / cell).astype(np.intp) + 1
+        fits = (hi <= rho.size) & (rho >= limits.front_clearance_mm)
+        lo_r = np.arange(rho.size)[:, None]
+        hi_r = np.minimum(hi, rho.size)[:, None]
+        lo_z = np.arange(z.size - n + 1)[None, :]
+        hi_z = lo_z + n
+        count = (
+            blocked[hi_r, hi_z] - blocked[lo_r, hi_z] - blocked[hi_r, lo_z] + blocked[lo_r, lo_z]
+        )
+        ok = fits[:, None] & (count == 0)
+        if ok.any():
+            placements = np.argwhere(ok)
+            i, j = placements[len(placements) // 2]
+            return Cube(np.array([rho[i], -side / 2, z[j]]), float(side))
+    raise ValueError("no reachable cube: check the workspace limits")
+
+
+def cube_poses(
+    count: int = 118,
+    seed: int = 0,
+    limits: WorkspaceLimits | None = None,
+    cube: Cube | None = None,
+    face_margin: float = 0.1,
+) -> PoseSet:
+    """``count`` reachable poses in the cube, each with a wrist orientation that reaches it."""
+    limits = limits or WorkspaceLimits()
+    cube = cube or largest_cube(limits)
+    rng = np.random.default_rng(seed)
+    pitch, roll = _orientation_grid(limits)
+    inner = cube.side * (1 - 2 * face_margin)
+    sampler = qmc.LatinHypercube(d=3, rng=rng)
+    chosen_q: list[FloatArray] = []
+    chosen_t: list[FloatArray] = []
+    while sum(len(t) for t in chosen_t) < count:
+        targets = cube.corner + cube.side * face_margin + inner * sampler.random(count)
+        ok, q = _feasible(targets, pitch, roll, limits)
+        reachable = ok.any(axis=1)
+        # One of the reaching orientations per target, drawn at random.
+        weights = rng.random(ok.shape) * ok
+        pick = np.argmax(weights, axis=1)
+        chosen_q.append(q[np.arange(len(targets)), pick][reachable])
+        chosen_t.append(targets[reachable])
+    return PoseSet(np.concatenate(chosen_q)[:count], np.concatenate(chosen_t)[:count], cube)

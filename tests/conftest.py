@@ -1,0 +1,25 @@
+"""Shared fixtures: simulated measurements of the paper's Table 2 arm."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from katanad.calibration.problem import Measurements
+from katanad.kinematics.model import PAPER_TABLE2, FloatArray, parameters_from_mapping
+from katanad.poses.iso9283 import cube_poses
+from katanad.simulation import simulate_measurements
+
+
+@pytest.fixture(scope="session")
+def table2_truth() -> FloatArray:
+    return parameters_from_mapping(PAPER_TABLE2)
+
+
+@pytest.fixture(scope="session")
+def simulated(table2_truth: FloatArray) -> tuple[Measurements, Measurements]:
+    """(calibration, validation): 118 and 60 cube poses, sigma 0.01 mm, quantised encoders."""
+    rng = np.random.default_rng(20171)
+    calibration, _ = simulate_measurements(cube_poses(118, seed=1).q_deg, table2_truth, rng)
+    validation, _ = simulate_measurements(cube_poses(60, seed=2).q_deg, table2_truth, rng)
+    return calibration, validation

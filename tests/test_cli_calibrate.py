@@ -1,0 +1,169 @@
+"""``katanad calibrate`` and ``katanad influence`` run as real subprocesses."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from katanad.calibration.problem import Measurements
+from katanad.interchange.csv import write_measurements
+from katanad.interchange.params import read_parameters
+from katanad.kinematics.model import PARAMETER_NAMES
+
+
+def katanad(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "katanad", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+
+
+@pytest.fixture(scope="module")
+def csv_file(
+    tmp_path_factory: pytest.TempPathFactory, simulated: tuple[Measurements, Measurements]
+) -> Path:
+    calibration, validation = simulated
+    rows = Measurements(
+        np.vstack([calibration.q_deg, validation.q_deg]),
+        np.vstack([calibration.position_mm, validation.position_mm]),
+        None,
+        tuple(f"p{i}" for i in range(len(calibration) + len(validation))),
+    )
+    path = tmp_path_factory.mktemp("csv") / "poses.csv"
+    write_measurements(path, rows, ("calib",) * len(calibration) + ("valid",) * len(validation))
+    return path
+
+
+def test_calibrate_json_has_the_documented_shape(csv_file: Path, tmp_path: Path) -> None:
+    out = tmp_path / "params.yaml"
+    done = katanad("calibrate", str(csv_file), "--json", "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["method"] == "lm"
+    assert list(report["parameters"]) == list(PARAMETER_NAMES)
+    assert set(report["identified"]) | set(report["fixed"]) == set(PARAMETER_NAMES)
+    assert "alpha5" in report["fixed"] and "d5" in report["identified"]
+    assert set(report["std_errors"]) == set(report["identified"])
+    validation = report["validation"]
+    assert validation["poses"] == 60  # the split column held these out
+    assert set(validation["before"]) >= {"dx", "dy", "dz", "dp"}
+    assert validation["after"]["dp"] < 0.1 * validation["before"]["dp"]
+    assert {"rank", "condition", "O1", "O2", "O3", "O4", "O5"} <= set(report["observability"])
+    written = read_parameters(out)
+    np.testing.assert_allclose(
+        written, [report["parameters"][n] for n in PARAMETER_NAMES], atol=1e-8
+    )
+
+
+def test_calibrate_all_methods_prints_the_paper_tables(csv_file: Path) -> None:
+    done = katanad("calibrate", str(csv_file), "--method", "all")
+    assert done.returncode == 0, done.stderr
+    text = done.stdout
+    for heading in (
+        "[lm] identified parameters",
+        "[standard]",
+        "[influence]",
+        "held-out validation",
+    ):
+        assert heading in text
+    table = text[text.index("held-out validation") :].splitlines()
+    assert table[1].split() == ["pose", "parameter", "before", "lm", "standard", "influence"]
+    assert table[5].startswith("|dP| mm")
+
+
+def test_holdout_fraction_overrides_the_split_column(csv_file: Path) -> None:
+    done = katanad("calibrate", str(csv_file), "--holdout", "0.25", "--json")
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["validation"]["poses"] == round(0.25 * 178)
+
+
+def _bad(tmp_path: Path, text: str) -> subprocess.CompletedProcess[str]:
+    path = tmp_path / "bad.csv"
+    path.write_text(text, encoding="utf-8")
+    return katanad("calibrate", str(path))
+
+
+GOOD_ROW = "10,20,30,40,50,300,-200,100"
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("q1,q2,q3,q4,q5,x,y\n1,2,3,4,5,6,7\n", "row 1 (header): missing column(s) z"),
+        (
+            f"q1,q2,q3,q4,q5,x,y,z\n{GOOD_ROW}\n10,abc,30,40,50,1,2,3\n",
+            "row 3, column q2: expected a number, got 'abc'",
+        ),
+        (f"q1,q2,q3,q4,q5,x,y,z\n{GOOD_ROW}\n10,20,30,40,50,1,2\n", "row 3: 7 cells, header has 8"),
+        (
+            "q1,q2,q3,q4,q5,x,y,z\n10,-45,30,40,50,1,2,3\n",
+            "row 2, column q2: -45 deg is outside the joint limits [-30, 102]",
+        ),
+        (f"q1,q2,q3,q4,q5,x,y,z\n{GOOD_ROW}\n" * 1, "fewer poses than"),
+        ("q1,q2,q3,q4,q5,x,y,z\n", "no data rows after the header"),
+        (
+            f"q1,q2,q3,q4,q5,x,y,z,split\n{GOOD_ROW},train\n",
+            "row 2, column split: expected calib or valid, got 'train'",
+        ),
+        (
+            "q1,q2,q3,q4,q5,x,y,z\n10,20,30,40,nan,1,2,3\n",
+            "row 2, column q5: expected a finite number",
+        ),
+    ],
+)
+def test_bad_csv_is_refused_with_file_row_and_column(
+    tmp_path: Path, text: str, message: str
+) -> None:
+    done = _bad(tmp_path, text)
+    assert done.returncode == 2
+    assert message in done.stderr
+    assert "bad.csv" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_missing_file_and_bad_options_are_refused(tmp_path: Path, csv_file: Path) -> None:
+    missing = katanad("calibrate", str(tmp_path / "nope.csv"))
+    assert missing.returncode == 2 and "nope.csv: cannot read" in missing.stderr
+    unknown = katanad("calibrate", str(csv_file), "--parameters", "theta2,thetta3")
+    assert unknown.returncode == 2 and "thetta3" in unknown.stderr
+    method = katanad("calibrate", str(csv_file), "--method", "magic")
+    assert method.returncode == 2 and "invalid choice" in method.stderr
+    for done in (missing, unknown, method):
+        assert "Traceback" not in done.stderr
+
+
+def test_bad_start_parameters_file_is_refused(tmp_path: Path, csv_file: Path) -> None:
+    start = tmp_path / "start.yaml"
+    start.write_text(yaml.safe_dump({"parameters": {"alpha0": 0.0}}), encoding="utf-8")
+    done = katanad("calibrate", str(csv_file), "--start", str(start))
+    assert done.returncode == 2
+    assert "start.yaml: parameters: missing a0" in done.stderr
+
+
+def test_influence_json_and_plot(tmp_path: Path) -> None:
+    plot = tmp_path / "influence.png"
+    done = katanad("influence", "--json", "--plot", str(plot))
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["poses"] == 118
+    assert list(report["influence"]) == list(PARAMETER_NAMES)
+    assert report["influence"]["a2"] == pytest.approx({"mean": 0.1, "max": 0.1})
+    assert report["influence"]["theta2"]["max"] > report["influence"]["theta2"]["mean"] > 0.1
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_influence_over_a_pose_csv(tmp_path: Path) -> None:
+    poses = tmp_path / "poses.csv"
+    poses.write_text("q1,q2,q3,q4,q5\n0,0,0,80,0\n10,20,30,40,50\n", encoding="utf-8")
+    done = katanad("influence", "--poses", str(poses), "--json")
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["poses"] == 2
