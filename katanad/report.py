@@ -16,6 +16,7 @@ _ERROR_ROWS = (
     ("dphi", "|dphi| deg"),
     ("dtheta", "|dtheta| deg"),
     ("dpsi", "|dpsi| deg"),
+    ("drot", "rotation deg"),
 )
 
 

@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from katanad.kinematics.forward import forward_kinematics, linearise, wrap_degrees
+from katanad.kinematics.forward import (
+    euler_zxz,
+    forward_kinematics,
+    linearise,
+    rotation_angle,
+    wrap_degrees,
+    zxz_matrix,
+)
 from katanad.kinematics.inverse import inverse_kinematics
 from katanad.kinematics.model import (
     JOINT_LIMITS,
@@ -144,3 +151,12 @@ def test_inverse_kinematics_respects_the_limit_margin() -> None:
     assert result.ok[0]
     assert result.q[0, 1] > JOINT_LIMITS[1, 0] + 6.0
     np.testing.assert_allclose(forward_kinematics(result.q).position, target, atol=1e-6)
+
+
+def test_zxz_matrix_inverts_euler_angles() -> None:
+    rng = np.random.default_rng(8)
+    rotation = forward_kinematics(random_configurations(rng, 40)).rotation
+    np.testing.assert_allclose(zxz_matrix(euler_zxz(rotation)), rotation, atol=1e-12)
+    assert np.all(rotation_angle(rotation, rotation) < 1e-5)
+    tilted = zxz_matrix(euler_zxz(rotation) + [0.0, 0.5, 0.0])
+    np.testing.assert_allclose(rotation_angle(rotation, tilted), 0.5, atol=1e-6)

@@ -17,17 +17,24 @@ from typing import Any, Literal
 import numpy as np
 
 from katanad.calibration.identifiability import DEFAULT_TOLERANCE, Identifiability, analyse
-from katanad.calibration.methods import PaperOptions, residuals, solve_lm, solve_per_pose
+from katanad.calibration.methods import PaperOptions, solve_lm, solve_per_pose
 from katanad.calibration.problem import (
     BASE_NAMES,
     EXTENDED_NAMES,
     Measurements,
     extend,
     linearise_extended,
+    residuals,
     rotation_vector_matrix,
 )
 from katanad.errors import InputError
-from katanad.kinematics.forward import euler_zxz, forward_kinematics, wrap_degrees
+from katanad.kinematics.forward import (
+    euler_zxz,
+    forward_kinematics,
+    rotation_angle,
+    wrap_degrees,
+    zxz_matrix,
+)
 from katanad.kinematics.model import (
     N_PARAMETERS,
     NOMINAL,
@@ -127,11 +134,11 @@ def pose_errors(data: Measurements, x: FloatArray) -> dict[str, float]:
     }
     if data.orientation_deg is not None:
         base_rotation, _ = rotation_vector_matrix(x[N_PARAMETERS + 3 :])
-        modelled = euler_zxz(
-            base_rotation @ forward_kinematics(data.q_deg, x[:N_PARAMETERS]).rotation
-        )
-        angle = np.abs(wrap_degrees(data.orientation_deg - modelled)).mean(axis=0)
+        modelled = base_rotation @ forward_kinematics(data.q_deg, x[:N_PARAMETERS]).rotation
+        angle = np.abs(wrap_degrees(data.orientation_deg - euler_zxz(modelled))).mean(axis=0)
         out.update({"dphi": float(angle[0]), "dtheta": float(angle[1]), "dpsi": float(angle[2])})
+        # ZXZ differences blow up near theta = 0; the rotation angle between the two does not.
+        out["drot"] = float(rotation_angle(zxz_matrix(data.orientation_deg), modelled).mean())
     return out
 
 

@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
 from katanad.calibration.influence import influence
-from katanad.calibration.problem import Measurements, linearise_extended, predict
+from katanad.calibration.problem import Measurements, linearise_extended
 from katanad.kinematics.model import N_PARAMETERS, FloatArray
 
 Indices = NDArray[np.intp]
@@ -115,9 +115,3 @@ def solve_per_pose(
         x = x.copy()
         x[free] = combine(per_pose[:, free], axis=0)
     return x, iterations
-
-
-def residuals(data: Measurements, x: FloatArray) -> FloatArray:
-    """Measured minus modelled positions (N, 3)."""
-    error: FloatArray = data.position_mm - predict(data.q_deg, x)
-    return error

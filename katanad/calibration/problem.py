@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from katanad.kinematics.forward import DEG, forward_kinematics, linearise
-from katanad.kinematics.model import N_PARAMETERS, NOMINAL, PARAMETER_NAMES, FloatArray
+from katanad.kinematics.model import N_PARAMETERS, PARAMETER_NAMES, FloatArray
 
 BASE_NAMES: tuple[str, ...] = ("base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz")
 EXTENDED_NAMES: tuple[str, ...] = PARAMETER_NAMES + BASE_NAMES
@@ -97,5 +97,7 @@ def linearise_extended(q_deg: FloatArray, x: FloatArray) -> tuple[FloatArray, Fl
     return rp + x[..., N_PARAMETERS : N_PARAMETERS + 3], jac
 
 
-NOMINAL_EXTENDED = extend(NOMINAL)
-NOMINAL_EXTENDED.setflags(write=False)
+def residuals(data: Measurements, x: FloatArray) -> FloatArray:
+    """Measured minus modelled positions (N, 3)."""
+    error: FloatArray = data.position_mm - predict(data.q_deg, x)
+    return error

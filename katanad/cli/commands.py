@@ -4,6 +4,6 @@ from __future__ import annotations
 
 from types import ModuleType
 
-from katanad.cli import calibrate, influence
+from katanad.cli import calibrate, emulate, influence
 
-ALL: list[ModuleType] = [calibrate, influence]
+ALL: list[ModuleType] = [calibrate, emulate, influence]

@@ -52,6 +52,33 @@ def euler_zxz(rotation: FloatArray) -> FloatArray:
     return np.stack([phi, theta, psi], axis=-1) / DEG
 
 
+def zxz_matrix(angles_deg: FloatArray) -> FloatArray:
+    """Rotation matrices ``Rz(phi) Rx(theta) Rz(psi)`` of ZXZ angles (..., 3) in degrees."""
+    phi, theta, psi = np.moveaxis(np.asarray(angles_deg, dtype=float) * DEG, -1, 0)
+    cf, sf, ct, st, cp, sp = (
+        np.cos(phi),
+        np.sin(phi),
+        np.cos(theta),
+        np.sin(theta),
+        np.cos(psi),
+        np.sin(psi),
+    )
+    rows = [
+        [cf * cp - sf * ct * sp, -cf * sp - sf * ct * cp, sf * st],
+        [sf * cp + cf * ct * sp, -sf * sp + cf * ct * cp, -cf * st],
+        [st * sp, st * cp, ct],
+    ]
+    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
+
+
+def rotation_angle(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Angle in degrees of the rotation between matrices ``a`` and ``b`` (well defined where
+    Euler-angle differences are not, near theta = 0)."""
+    cosine = (np.trace(np.swapaxes(a, -1, -2) @ b, axis1=-2, axis2=-1) - 1.0) / 2.0
+    angle: FloatArray = np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0)))
+    return angle
+
+
 def wrap_degrees(angle: FloatArray) -> FloatArray:
     """Angles (or angle differences) wrapped into [-180, 180)."""
     wrapped: FloatArray = (np.asarray(angle) + 180.0) % 360.0 - 180.0

@@ -1,0 +1,76 @@
+"""``katanad emulate``: the arm emulator as its own process, its bus served over socketcand.
+
+Prints one ``ready`` line (with the actual port, so ``--can-port 0`` is usable by scripts) and
+runs until SIGINT or SIGTERM, then powers the emulated arm off cleanly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import threading
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from drivers.emulator.arm import ArmEmulator
+from drivers.emulator.socketcand import SocketcandServer
+from drivers.emulator.truth import Truth, load_truth
+from katanad.errors import EXIT_OK, FaultError, InputError
+from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
+
+DEFAULT_CAN_PORT = 29536  # socketcand's own default
+DEFAULT_TRACKER_PORT = 8765
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "emulate",
+        help="run the arm (and tracker) emulator, serving the bus over socketcand on 127.0.0.1",
+    )
+    p.add_argument("--truth", type=Path, help="truth YAML (default: the paper's Table 2 arm)")
+    p.add_argument("--can-port", type=int, default=DEFAULT_CAN_PORT, help="0 picks a free port")
+    p.add_argument("--tracker-port", type=int, default=DEFAULT_TRACKER_PORT)
+    p.add_argument("--speed", type=float, default=1.0, help="emulated time factor; 0 = instant")
+    p.add_argument("--state", type=Path, help="directory of the arm's non-volatile memory")
+    p.set_defaults(handler=run)
+
+
+def _truth(path: Path | None) -> Truth:
+    if path is None:
+        return Truth(params=parameters_from_mapping(PAPER_TABLE2), name="paper-table2")
+    return load_truth(path)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.speed < 0:
+        raise InputError(f"--speed must be >= 0, got {args.speed}")
+    if not 0 <= args.can_port <= 65535:
+        raise InputError(f"--can-port must be 0..65535, got {args.can_port}")
+    truth = _truth(args.truth)
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)
+    channel = f"katanad-emulate-{os.getpid()}"
+    with ArmEmulator(channel, truth, speed=args.speed, state_dir=args.state):
+        try:
+            server = SocketcandServer(channel, port=args.can_port)
+        except OSError as exc:
+            raise FaultError(f"cannot listen on 127.0.0.1:{args.can_port}: {exc}") from exc
+        with server:
+            # The tracker emulator's server will be started here, on args.tracker_port, fed by the
+            # ArmEmulator's true_tool_pose(); until then --tracker-port only reserves the option.
+            print(
+                f"katanad emulate: ready can=socketcand://127.0.0.1:{server.port}/can0 "
+                f"truth={truth.name} speed={args.speed:g} "
+                f"state={args.state if args.state else '(RAM only)'}",
+                flush=True,
+            )
+            while not stop.wait(0.2):
+                pass
+    return EXIT_OK

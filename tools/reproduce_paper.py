@@ -1,0 +1,118 @@
+"""Reproduce the paper's experiment in simulation, end to end, with no hardware.
+
+A "true" Katana 450 whose parameters deviate from nominal by the paper's Table 2 is measured at
+118 poses in the largest ISO 9283 cube of its workspace (tracker noise 0.01 mm per axis, encoders
+quantised), and at a second, independent set of 118 poses in the same cube held out for
+validation. All three identification methods run on the same data; the output is the paper's
+Table 2/3 (identified parameters) and Table 4 (mean errors before and after) layout, on the
+held-out poses and on the calibration poses themselves (which is what the paper's Table 4
+averages), next to the oracle: the true parameters evaluated on the same held-out data.
+
+    python tools/reproduce_paper.py [--seed N] [--passes N] [--plots DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from katanad.calibration.identify import METHODS, CalibrationResult, Options, identify, pose_errors
+from katanad.calibration.influence import influence
+from katanad.calibration.methods import PaperOptions
+from katanad.calibration.problem import Measurements, extend, residuals
+from katanad.kinematics.model import (
+    PAPER_PARAMETERS,
+    PAPER_TABLE2,
+    PARAMETER_NAMES,
+    parameters_from_mapping,
+)
+from katanad.poses.iso9283 import cube_poses, largest_cube
+from katanad.report import calibration_report, error_table
+from katanad.simulation import simulate_measurements
+
+#: The paper's Table 4 (measured on the real arm, mean over 118 positions).
+PAPER_TABLE4 = {
+    "before": {"dx": 0.63, "dy": 0.44, "dz": 0.85, "dp": 1.21},
+    "standard": {"dx": 0.28, "dy": 0.13, "dz": 0.25, "dp": 0.38},
+    "influence": {"dx": 0.18, "dy": 0.10, "dz": 0.16, "dp": 0.21},
+}
+
+
+def run(seed: int, passes: int) -> tuple[list[CalibrationResult], Measurements, Measurements]:
+    truth = parameters_from_mapping(PAPER_TABLE2)
+    rng = np.random.default_rng(seed)
+    calibration, _ = simulate_measurements(cube_poses(118, seed=seed).q_deg, truth, rng)
+    validation, _ = simulate_measurements(cube_poses(118, seed=seed + 1).q_deg, truth, rng)
+    paper = PaperOptions(passes=passes)
+    results = [identify(calibration, validation, Options(m, paper=paper)) for m in METHODS]
+    oracle = pose_errors(validation, extend(truth))
+    print(f"oracle (true parameters) on the held-out poses: mean |dP| {oracle['dp']:.4f} mm")
+    return results, calibration, validation
+
+
+def plot(
+    results: list[CalibrationResult], calibration: Measurements, validation: Measurements, out: Path
+) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(10, 4), layout="constrained")
+    before = np.linalg.norm(residuals(validation, extend(parameters_from_mapping({}))), axis=1)
+    order = np.argsort(before)
+    ax.plot(before[order], "k.-", label="before")
+    for r in results:
+        ax.plot(
+            np.linalg.norm(residuals(validation, r.vector), axis=1)[order], ".-", label=r.method
+        )
+    ax.set_xlabel("held-out pose (sorted by error before calibration)")
+    ax.set_ylabel("|dP|, mm")
+    ax.set_yscale("log")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.savefig(out / "error_per_pose.png", dpi=110)
+    plt.close(fig)
+
+    from katanad.cli.influence import plot_influence
+
+    plot_influence(influence(calibration.q_deg), out / "influence.png", len(calibration))
+    print(f"plots written to {out}/error_per_pose.png and {out}/influence.png")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--passes", type=int, default=1, help="passes of the paper's methods")
+    parser.add_argument("--plots", type=Path, help="directory for the figures")
+    args = parser.parse_args()
+
+    cube = largest_cube()
+    print(
+        f"ISO 9283 cube: side {cube.side:.0f} mm, corner {np.round(cube.corner, 1).tolist()} mm "
+        "(nominal base frame); 118 calibration + 118 held-out poses, "
+        "sigma 0.01 mm, quantised encoders"
+    )
+    results, calibration, validation = run(args.seed, args.passes)
+    print(calibration_report(results))
+    table = {"before": results[0].calibration_error["before"]}
+    table.update({r.method: r.calibration_error["after"] for r in results})
+    print()
+    print(error_table(table, "on the 118 calibration poses (the paper's Table 4 averages these)"))
+    print()
+    print(error_table(PAPER_TABLE4, "the paper's Table 4, measured on the real arm"))
+
+    mean = influence(calibration.q_deg).mean_mm
+    print("\naverage influence over the calibration poses (paper Fig. 3), mm:")
+    print("  " + "  ".join(f"{n} {mean[PARAMETER_NAMES.index(n)]:.3f}" for n in PAPER_PARAMETERS))
+    if args.plots:
+        plot(results, calibration, validation, args.plots)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
