@@ -1,0 +1,86 @@
+"""Typed tracker failures, so callers can tell a dead link from bad data from a rejected pose."""
+
+from __future__ import annotations
+
+from katanad.errors import FaultError
+
+
+class TrackerError(FaultError):
+    """Any tracker fault."""
+
+
+class TrackerConnectionError(TrackerError):
+    """The tracker cannot be reached, or stayed unreachable for the bounded reconnect wait."""
+
+
+class ConnectionLostError(TrackerConnectionError):
+    """The tracker closed or reset the connection; the client may reconnect and retry."""
+
+
+class TrackerTimeoutError(TrackerError):
+    """No (complete) reply within the timeout: the socket is dropped so the stream cannot desync."""
+
+
+class TrackerProtocolError(TrackerError):
+    """Bytes that do not form a valid message of the protocol."""
+
+
+class CrcError(TrackerProtocolError):
+    """A CRC-16 that does not match its data: the data is discarded, never used as a value."""
+
+
+class TruncatedFrameError(TrackerProtocolError):
+    """A message shorter than its framing says it is."""
+
+
+class NdiReplyError(TrackerError):
+    """The tracker answered a command with ``ERRORxx``."""
+
+    def __init__(self, command: str, code: int) -> None:
+        self.command = command
+        self.code = code
+        meaning = NDI_ERROR_TEXT.get(code, "unknown error")
+        super().__init__(f"tracker refused {command!r}: ERROR{code:02X} ({meaning})")
+
+
+#: The NDI Combined API error codes this client and the emulator use.
+NDI_ERROR_TEXT: dict[int, str] = {
+    0x01: "invalid command",
+    0x02: "command too long",
+    0x03: "command too short",
+    0x04: "invalid CRC",
+    0x07: "incorrect number of parameters",
+    0x08: "invalid port handle",
+    0x0C: "command invalid in current mode",
+    0x0E: "port handle not initialised",
+    0x0F: "port handle not enabled",
+    0x23: "parameter out of range",
+}
+
+
+class RigidFitError(TrackerError):
+    """A marker frame that gives no trustworthy tool pose."""
+
+
+class MarkerMissingError(RigidFitError):
+    """One or more tool markers are occluded in the frame."""
+
+
+class FitResidualError(RigidFitError):
+    """The markers do not match the tool's marker geometry (RMS residual above the limit)."""
+
+
+class InsufficientFramesError(TrackerError):
+    """Too few good frames at a pose for a trustworthy mean."""
+
+    def __init__(self, good: int, required: int, requested: int, invalid: int, outliers: int):
+        self.good = good
+        self.required = required
+        self.requested = requested
+        self.invalid = invalid
+        self.outliers = outliers
+        super().__init__(
+            f"only {good} good tracker frames of {requested} requested (need {required}): "
+            f"{invalid} invalid, {outliers} outliers, {requested - good - invalid - outliers} "
+            "not received"
+        )

@@ -1,0 +1,301 @@
+"""Codec of the NDI Combined API subset katanad speaks (layout: protocols/tracker/README.md).
+
+Pure functions over bytes, used by both the client and the emulator so the two cannot drift apart.
+Every CRC is checked; a mismatch raises :class:`CrcError`, a short message
+:class:`TruncatedFrameError`, anything else malformed :class:`TrackerProtocolError`.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+from drivers.tracker.errors import (
+    CrcError,
+    NdiReplyError,
+    TrackerProtocolError,
+    TruncatedFrameError,
+)
+
+DEFAULT_PORT = 8765
+
+#: BX reply options: transformations (with port status and frame number), and "report
+#: transformations not normally reported" (accepted; the emulator has nothing extra to report).
+BX_TRANSFORMS = 0x0001
+BX_NOT_NORMALLY_REPORTED = 0x0800
+
+HANDLE_VALID = 0x01
+HANDLE_MISSING = 0x02
+HANDLE_DISABLED = 0x04
+
+#: Port handle status bits (PHSR's three hex digits and BX's port status word).
+PORT_OCCUPIED = 0x001
+PORT_INITIALISED = 0x010
+PORT_ENABLED = 0x020
+
+#: PHSR reply options: which handles to list.
+PHSR_ALL = 0x00
+PHSR_TO_FREE = 0x01
+PHSR_NOT_INITIALISED = 0x02
+PHSR_NOT_ENABLED = 0x03
+PHSR_ENABLED = 0x04
+
+BX_MAGIC = b"\xc4\xa5"
+BX_HEADER_SIZE = 6  # magic, uint16 body length, uint16 header CRC
+_HANDLE_HEAD = struct.Struct("<BB")
+_TRANSFORM = struct.Struct("<8f")  # q0 qx qy qz tx ty tz rms
+_PORT_FRAME = struct.Struct("<II")  # port status, frame number
+_U16 = struct.Struct("<H")
+
+
+def crc16(data: bytes) -> int:
+    """CRC-16 of the NDI API: polynomial 0x8005 reflected (0xA001), initial value 0."""
+    crc = 0
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = (crc >> 1) ^ 0xA001 if crc & 1 else crc >> 1
+    return crc
+
+
+# --- ASCII commands and replies ------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Command:
+    """One parsed command line: name, parameter text, and whether it carried a (checked) CRC."""
+
+    name: str
+    params: str
+    with_crc: bool
+
+
+def encode_command(name: str, params: str = "") -> bytes:
+    """``NAME:params`` + CRC of everything before it as four uppercase hex digits + ``\\r``."""
+    text = f"{name}:{params}".encode("ascii")
+    return text + f"{crc16(text):04X}\r".encode("ascii")
+
+
+def decode_command(line: bytes) -> Command:
+    """Parse a command as an NDI device does: ``NAME:params+CRC`` or the CRC-less ``NAME params``.
+
+    ``line`` excludes the terminating ``\\r``.
+    """
+    try:
+        text = line.decode("ascii")
+    except UnicodeDecodeError as exc:
+        raise TrackerProtocolError(f"command is not ASCII: {line[:40]!r}") from exc
+    if ":" in text:
+        if len(text) < 5:
+            raise TruncatedFrameError(f"command too short for its CRC: {text!r}")
+        body, crc_text = text[:-4], text[-4:]
+        _check_crc(body.encode("ascii"), crc_text, "command")
+        name, params = body.split(":", 1)
+        return Command(name.upper(), params, with_crc=True)
+    name, _, params = text.partition(" ")
+    return Command(name.upper(), params.strip(), with_crc=False)
+
+
+def encode_reply(payload: str) -> bytes:
+    """An ASCII reply: payload + its CRC as four uppercase hex digits + ``\\r``."""
+    raw = payload.encode("ascii")
+    return raw + f"{crc16(raw):04X}\r".encode("ascii")
+
+
+def encode_error(code: int) -> bytes:
+    """``ERRORxx`` with its CRC."""
+    return encode_reply(f"ERROR{code:02X}")
+
+
+def decode_reply(raw: bytes, command: str) -> str:
+    """The payload of an ASCII reply (``raw`` including the final ``\\r``), CRC checked.
+
+    An ``ERRORxx`` reply raises :class:`NdiReplyError` naming ``command``.
+    """
+    if not raw.endswith(b"\r"):
+        raise TruncatedFrameError(f"reply to {command!r} does not end with CR: {raw[:40]!r}")
+    if len(raw) < 5:
+        raise TruncatedFrameError(f"reply to {command!r} too short for its CRC: {raw!r}")
+    try:
+        text = raw[:-1].decode("ascii")
+    except UnicodeDecodeError as exc:
+        raise TrackerProtocolError(f"reply to {command!r} is not ASCII: {raw[:40]!r}") from exc
+    payload, crc_text = text[:-4], text[-4:]
+    _check_crc(payload.encode("ascii"), crc_text, f"reply to {command!r}")
+    if payload.startswith("ERROR"):
+        code_text = payload[5:]
+        if len(code_text) != 2 or not _is_hex(code_text):
+            raise TrackerProtocolError(f"malformed error reply to {command!r}: {payload!r}")
+        raise NdiReplyError(command, int(code_text, 16))
+    return payload
+
+
+def _is_hex(text: str) -> bool:
+    return bool(text) and all(c in "0123456789abcdefABCDEF" for c in text)
+
+
+def _check_crc(data: bytes, crc_text: str, what: str) -> None:
+    if len(crc_text) != 4 or not _is_hex(crc_text):
+        raise TrackerProtocolError(f"{what} has no CRC field: {crc_text!r}")
+    expected = crc16(data)
+    if int(crc_text, 16) != expected:
+        raise CrcError(f"{what} CRC {crc_text} does not match its data (expected {expected:04X})")
+
+
+# --- PHSR --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PortHandle:
+    """One PHSR entry: a port handle and its status bits."""
+
+    handle: int
+    status: int
+
+
+def encode_phsr(handles: list[PortHandle]) -> str:
+    """PHSR payload: two hex digits of count, then per handle two of handle and three of status."""
+    return f"{len(handles):02X}" + "".join(f"{h.handle:02X}{h.status:03X}" for h in handles)
+
+
+def decode_phsr(payload: str) -> list[PortHandle]:
+    """Parse a PHSR payload (CRC already removed)."""
+    if len(payload) < 2 or not _is_hex(payload[:2]):
+        raise TrackerProtocolError(f"PHSR reply has no handle count: {payload!r}")
+    count = int(payload[:2], 16)
+    if len(payload) != 2 + 5 * count:
+        raise TruncatedFrameError(f"PHSR reply announces {count} handles but is {payload!r}")
+    entries = [payload[2 + 5 * i : 7 + 5 * i] for i in range(count)]
+    if not all(_is_hex(e) for e in entries):
+        raise TrackerProtocolError(f"PHSR reply is not hexadecimal: {payload!r}")
+    return [PortHandle(int(e[:2], 16), int(e[2:], 16)) for e in entries]
+
+
+# --- BX --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class BxHandle:
+    """One handle of a BX reply.
+
+    ``quaternion`` is (q0, qx, qy, qz) of the tool-to-tracker rotation, ``translation`` the tool
+    point in the tracker frame (mm); both and ``rms`` are present only when the handle is valid.
+    ``port_status`` and ``frame`` are present unless the handle is disabled (or the reply was
+    asked without :data:`BX_TRANSFORMS`).
+    """
+
+    handle: int
+    status: int
+    quaternion: tuple[float, float, float, float] | None = None
+    translation: tuple[float, float, float] | None = None
+    rms: float | None = None
+    port_status: int | None = None
+    frame: int | None = None
+
+
+@dataclass(frozen=True)
+class BxReply:
+    """A decoded BX reply."""
+
+    handles: tuple[BxHandle, ...]
+    system_status: int
+
+
+def parse_bx_options(params: str) -> int:
+    """The reply-option word of ``BX:xxxx`` (four hex digits; empty means 0x0001, as NDI does)."""
+    if not params:
+        return BX_TRANSFORMS
+    if len(params) != 4 or not _is_hex(params):
+        raise TrackerProtocolError(f"BX reply option must be four hex digits, got {params!r}")
+    return int(params, 16)
+
+
+def encode_bx(reply: BxReply, options: int) -> bytes:
+    """A complete BX reply frame (header, body, body CRC) with the parts ``options`` asks for."""
+    body = bytearray([len(reply.handles)])
+    for h in reply.handles:
+        body += _HANDLE_HEAD.pack(h.handle, h.status)
+        if h.status == HANDLE_DISABLED or not options & BX_TRANSFORMS:
+            continue
+        if h.status == HANDLE_VALID:
+            if h.quaternion is None or h.translation is None or h.rms is None:
+                raise ValueError(f"valid handle {h.handle:02X} needs quaternion, translation, rms")
+            body += _TRANSFORM.pack(*h.quaternion, *h.translation, h.rms)
+        body += _PORT_FRAME.pack(h.port_status or 0, h.frame or 0)
+    body += _U16.pack(reply.system_status)
+    header = BX_MAGIC + _U16.pack(len(body))
+    return header + _U16.pack(crc16(header)) + bytes(body) + _U16.pack(crc16(bytes(body)))
+
+
+def bx_body_length(header: bytes) -> int:
+    """Length of the body that follows a BX header (magic and header CRC checked)."""
+    if len(header) < BX_HEADER_SIZE:
+        raise TruncatedFrameError(f"BX header needs {BX_HEADER_SIZE} bytes, got {len(header)}")
+    if header[:2] != BX_MAGIC:
+        raise TrackerProtocolError(f"BX reply does not start with C4 A5: {header[:2].hex(' ')}")
+    (crc,) = _U16.unpack_from(header, 4)
+    expected = crc16(header[:4])
+    if crc != expected:
+        raise CrcError(f"BX header CRC {crc:04X} does not match (expected {expected:04X})")
+    (length,) = _U16.unpack_from(header, 2)
+    return int(length)
+
+
+def decode_bx(frame: bytes, options: int) -> BxReply:
+    """Decode a complete BX frame asked with ``options``; both CRCs checked, no bytes left over."""
+    length = bx_body_length(frame)
+    end = BX_HEADER_SIZE + length
+    if len(frame) < end + 2:
+        raise TruncatedFrameError(f"BX frame announces {length} body bytes, has {len(frame)} total")
+    if len(frame) > end + 2:
+        raise TrackerProtocolError(f"BX frame has {len(frame) - end - 2} bytes after its CRC")
+    body = frame[BX_HEADER_SIZE:end]
+    (crc,) = _U16.unpack_from(frame, end)
+    if crc != crc16(body):
+        raise CrcError(f"BX body CRC {crc:04X} does not match (expected {crc16(body):04X})")
+    return _decode_bx_body(body, options)
+
+
+def _decode_bx_body(body: bytes, options: int) -> BxReply:
+    reader = _Reader(body)
+    handles = []
+    for _ in range(reader.take(1)[0]):
+        handle, status = _HANDLE_HEAD.unpack(reader.take(_HANDLE_HEAD.size))
+        if status not in (HANDLE_VALID, HANDLE_MISSING, HANDLE_DISABLED):
+            raise TrackerProtocolError(f"BX handle {handle:02X} has unknown status {status:#04x}")
+        if status == HANDLE_DISABLED or not options & BX_TRANSFORMS:
+            handles.append(BxHandle(handle, status))
+            continue
+        quaternion = translation = rms = None
+        if status == HANDLE_VALID:
+            q0, qx, qy, qz, tx, ty, tz, rms = _TRANSFORM.unpack(reader.take(_TRANSFORM.size))
+            quaternion, translation = (q0, qx, qy, qz), (tx, ty, tz)
+        port_status, frame_number = _PORT_FRAME.unpack(reader.take(_PORT_FRAME.size))
+        handles.append(
+            BxHandle(handle, status, quaternion, translation, rms, port_status, frame_number)
+        )
+    (system_status,) = _U16.unpack(reader.take(_U16.size))
+    if reader.remaining:
+        raise TrackerProtocolError(f"BX body has {reader.remaining} unexpected trailing bytes")
+    return BxReply(tuple(handles), system_status)
+
+
+class _Reader:
+    """Sequential reads from a body: running short is a truncated frame, not an IndexError."""
+
+    def __init__(self, data: bytes) -> None:
+        self._data = data
+        self._pos = 0
+
+    @property
+    def remaining(self) -> int:
+        return len(self._data) - self._pos
+
+    def take(self, n: int) -> bytes:
+        if self.remaining < n:
+            raise TruncatedFrameError(
+                f"BX body ends after {len(self._data)} bytes, needed {n} more at {self._pos}"
+            )
+        chunk = self._data[self._pos : self._pos + n]
+        self._pos += n
+        return chunk
