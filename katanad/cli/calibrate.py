@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from katanad.errors import InputError
 from katanad.interchange.csv import read_measurements
 from katanad.interchange.params import read_parameters, write_parameters
 from katanad.kinematics.model import NOMINAL, PAPER_PARAMETERS, PARAMETER_NAMES, FloatArray
+from katanad.recording.reader import campaign_segments, measurements_from_recording, read_recording
 from katanad.report import calibration_report
 
 
@@ -76,16 +78,28 @@ def _candidates(text: str) -> tuple[str, ...]:
     return names
 
 
+def load_measurements(path: Path) -> tuple[Measurements, tuple[str, ...]]:
+    """Poses and split labels from a CSV, or from a campaign's MCAP file(s) or directory."""
+    if path.is_dir() or path.suffix.lower() == ".mcap":
+        recording = read_recording(*campaign_segments(path))
+        data, split = measurements_from_recording(recording)
+        for cut in recording.truncated:
+            print(
+                f"katanad: {cut}: recording was cut short; kept every complete pose",
+                file=sys.stderr,
+            )
+        if recording.truncated:
+            print(f"katanad: {len(data)} complete pose(s) recovered", file=sys.stderr)
+        return data, split
+    table = read_measurements(path)
+    return table.measurements, table.split
+
+
 def _split(args: argparse.Namespace) -> tuple[Measurements, Measurements | None]:
-    if args.file.suffix.lower() == ".mcap":
-        raise InputError(
-            f"{args.file}: reading campaign MCAP recordings is not available yet; export a CSV"
-        )
-    table = read_measurements(args.file)
-    data = table.measurements
+    data, split = load_measurements(args.file)
     if args.validate is not None:
-        return data, read_measurements(args.validate).measurements
-    labels = np.array(table.split)
+        return data, load_measurements(args.validate)[0]
+    labels = np.array(split)
     if (labels == "valid").any() and args.holdout is None:
         return data.subset(labels != "valid"), data.subset(labels == "valid")
     fraction = 0.2 if args.holdout is None else args.holdout

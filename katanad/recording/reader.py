@@ -1,0 +1,107 @@
+"""Reading campaign recordings back, including ones cut short by a crash.
+
+The file is read record by record from the start (no reliance on the summary at the end), and a
+record cut off by the end of the file, or a chunk whose CRC does not match, ends the reading
+there: everything before it is kept and ``truncated`` says so.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.records import Channel, Footer, Message, Metadata
+from mcap.stream_reader import StreamReader
+
+from katanad.calibration.problem import Measurements
+from katanad.errors import InputError
+
+
+@dataclass
+class Recording:
+    """The messages of one or more MCAP segments, by topic, in file order."""
+
+    paths: list[Path]
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    messages: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    truncated: list[Path] = field(default_factory=list)
+
+    def topic(self, name: str) -> list[dict[str, Any]]:
+        return self.messages.get(name, [])
+
+    @property
+    def poses(self) -> list[dict[str, Any]]:
+        """Completed poses, one per pose index (a re-measured pose keeps its last record)."""
+        by_index: dict[int, dict[str, Any]] = {}
+        for pose in self.topic("/campaign/poses"):
+            by_index[int(pose["pose_index"])] = pose
+        return [by_index[i] for i in sorted(by_index)]
+
+
+def _read_segment(path: Path, recording: Recording) -> None:
+    channels: dict[int, str] = {}
+    complete = False
+    try:
+        with path.open("rb") as handle:
+            for record in StreamReader(handle, validate_crcs=True).records:
+                if isinstance(record, Channel):
+                    channels[record.id] = record.topic
+                elif isinstance(record, Message) and record.channel_id in channels:
+                    message = json.loads(record.data)
+                    recording.messages.setdefault(channels[record.channel_id], []).append(message)
+                elif isinstance(record, Metadata):
+                    recording.metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Footer):
+                    complete = True
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except (McapError, EOFError, struct.error, ValueError, UnicodeDecodeError) as exc:
+        if not channels and not complete:
+            raise InputError(f"{path}: not an MCAP recording ({exc})") from None
+    if not complete:
+        recording.truncated.append(path)
+
+
+def read_recording(*paths: Path) -> Recording:
+    """Read one or more segments of a campaign (a resumed campaign has several)."""
+    recording = Recording(list(paths))
+    for path in paths:
+        _read_segment(path, recording)
+    return recording
+
+
+def campaign_segments(path: Path) -> list[Path]:
+    """The MCAP files of a campaign: the file itself, or every ``*.mcap`` of a directory."""
+    if path.is_dir():
+        segments = sorted(path.glob("*.mcap"))
+        if not segments:
+            raise InputError(f"{path}: no .mcap recording in this directory")
+        return segments
+    return [path]
+
+
+def measurements_from_recording(recording: Recording) -> tuple[Measurements, tuple[str, ...]]:
+    """The recorded poses as measurements, with each pose's split label."""
+    poses = [p for p in recording.poses if p.get("split", "calib") in ("calib", "valid")]
+    where = ", ".join(str(p) for p in recording.paths)
+    if not poses:
+        raise InputError(f"{where}: the recording holds no completed pose")
+    try:
+        q = np.array([p["q_deg"] for p in poses], dtype=float)
+        position = np.array([p["position_mm"] for p in poses], dtype=float)
+        orientations = [p.get("orientation_deg") for p in poses]
+        orientation = (
+            None if any(o is None for o in orientations) else np.array(orientations, dtype=float)
+        )
+        ids = tuple(str(p.get("pose_id", p["pose_index"])) for p in poses)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{where}: /campaign/poses: malformed message ({exc})") from None
+    if q.shape != (len(poses), 5) or position.shape != (len(poses), 3):
+        raise InputError(f"{where}: /campaign/poses: q_deg needs 5 and position_mm 3 numbers")
+    split = tuple(str(p.get("split", "calib")) for p in poses)
+    return Measurements(q, position, orientation, ids), split

@@ -1,0 +1,97 @@
+"""One MCAP file per campaign, written as it happens (DESIGN.md section 8).
+
+Messages are JSON on channels whose JSON Schemas live in ``protocols/schemas``. The recorder
+flushes the chunk in progress and fsyncs after every completed pose (and every event), so a
+crash, even SIGKILL, loses at most the pose being measured; ``reader.read_recording`` recovers
+every flushed message from a file that never got its footer.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Mapping
+from importlib import resources
+from pathlib import Path
+from typing import IO, Any
+
+from mcap.writer import CompressionType, Writer
+
+from katanad.errors import FaultError
+
+#: topic -> JSON Schema name (file ``protocols/schemas/<name>.json``).
+TOPICS: Mapping[str, str] = {
+    "/campaign/poses": "katanad.CampaignPose",
+    "/katana/joints": "katanad.JointState",
+    "/tracker/frames": "katanad.TrackerFrame",
+    "/campaign/events": "katanad.CampaignEvent",
+    "/arm/parameters": "katanad.ArmParameters",
+    "/calibration/result": "katanad.CalibrationResult",
+    "/tf": "foxglove.FrameTransform",
+}
+
+
+def schema_text(name: str) -> str:
+    """The JSON Schema of a channel or payload, from ``protocols/schemas``."""
+    return resources.files("protocols.schemas").joinpath(f"{name}.json").read_text(encoding="utf-8")
+
+
+class CampaignRecorder:
+    """Writes a campaign's MCAP file; a context manager that always finishes the file."""
+
+    def __init__(self, path: Path, metadata: Mapping[str, Mapping[str, str]]) -> None:
+        self.path = path
+        try:
+            # Never appended to: a resumed campaign writes its next segment to a new file.
+            self._stream: IO[bytes] = path.open("xb")
+        except OSError as exc:
+            raise FaultError(f"{path}: cannot open the recording: {exc.strerror or exc}") from None
+        self._writer = Writer(self._stream, compression=CompressionType.NONE, chunk_size=256 * 1024)
+        self._writer.start(profile="", library="katanad")
+        self._channels: dict[str, int] = {}
+        for topic, schema in TOPICS.items():
+            schema_id = self._writer.register_schema(
+                schema, "jsonschema", schema_text(schema).encode()
+            )
+            self._channels[topic] = self._writer.register_channel(topic, "json", schema_id)
+        for name, data in metadata.items():
+            self._writer.add_metadata(name, dict(data))
+        self._closed = False
+        self.flush()
+
+    def write(self, topic: str, message: Mapping[str, Any], stamp: float | None = None) -> None:
+        """Record one message on ``topic`` (a key of ``TOPICS``)."""
+        ns = int((time.time() if stamp is None else stamp) * 1e9)
+        data = json.dumps(message, separators=(",", ":")).encode()
+        self._writer.add_message(self._channels[topic], log_time=ns, data=data, publish_time=ns)
+
+    def flush(self) -> None:
+        """Everything so far to disk (chunk closed, stream flushed, fsync)."""
+        self._writer.flush()
+        os.fsync(self._stream.fileno())
+
+    def pose(self, message: Mapping[str, Any]) -> None:
+        """A completed pose: recorded and flushed at once."""
+        self.write("/campaign/poses", message)
+        self.flush()
+
+    def event(self, kind: str, text: str, pose_index: int | None = None, **extra: Any) -> None:
+        self.write(
+            "/campaign/events", {"kind": kind, "message": text, "pose_index": pose_index, **extra}
+        )
+        self.flush()
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._writer.finish()
+            self._stream.flush()
+            os.fsync(self._stream.fileno())
+            self._stream.close()
+
+    def __enter__(self) -> CampaignRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

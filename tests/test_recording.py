@@ -1,0 +1,167 @@
+"""Campaign MCAP recordings: schemas, flush per pose, recovery after a crash, offline calibration."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+
+from katanad.calibration.problem import Measurements
+from katanad.interchange.csv import read_measurements
+from katanad.kinematics.model import NOMINAL, parameters_to_mapping
+from katanad.recording.reader import measurements_from_recording, read_recording
+from katanad.recording.writer import TOPICS, CampaignRecorder, schema_text
+
+
+def pose_message(data: Measurements, i: int) -> dict[str, object]:
+    return {
+        "pose_index": i,
+        "pose_id": data.pose_id[i],
+        "q_deg": data.q_deg[i].tolist(),
+        "encoder": [int(v) for v in data.q_deg[i] * 100],
+        "position_mm": data.position_mm[i].tolist(),
+        "orientation_deg": None,
+        "samples": 20,
+        "std_mm": [0.01, 0.01, 0.01],
+        "split": "calib",
+    }
+
+
+def record(path: Path, data: Measurements, count: int) -> list[int]:
+    """Record ``count`` poses; returns the file size after each pose's flush."""
+    sizes = []
+    with CampaignRecorder(path, {"plan": {"robot": "katana-test"}}) as rec:
+        rec.write(
+            "/arm/parameters", {"action": "read", "parameters": parameters_to_mapping(NOMINAL)}
+        )
+        for i in range(count):
+            rec.write(
+                "/katana/joints",
+                {"q_deg": data.q_deg[i].tolist(), "encoder": [0] * 5, "moving": False},
+            )
+            rec.pose(pose_message(data, i))
+            sizes.append(path.stat().st_size)
+        rec.event("done", "acquisition complete")
+    return sizes
+
+
+def test_every_recorded_message_matches_its_channel_schema(
+    tmp_path: Path, simulated: tuple[Measurements, Measurements]
+) -> None:
+    path = tmp_path / "c.mcap"
+    record(path, simulated[0], 5)
+    recording = read_recording(path)
+    assert recording.truncated == []
+    assert recording.metadata["plan"] == {"robot": "katana-test"}
+    checked = 0
+    for topic, messages in recording.messages.items():
+        schema = json.loads(schema_text(TOPICS[topic]))
+        for message in messages:
+            jsonschema.validate(message, schema)
+            checked += 1
+    assert checked == 1 + 5 + 5 + 1
+
+
+def test_schemas_reject_a_malformed_pose() -> None:
+    schema = json.loads(schema_text("katanad.CampaignPose"))
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate({"pose_index": 0, "q_deg": [1, 2, 3]}, schema)
+
+
+def test_a_file_cut_anywhere_keeps_every_pose_flushed_before_the_cut(
+    tmp_path: Path, simulated: tuple[Measurements, Measurements]
+) -> None:
+    path = tmp_path / "full.mcap"
+    sizes = record(path, simulated[0], 12)
+    blob = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    for end in np.linspace(sizes[0], sizes[-1] + 50, 40).astype(int):
+        cut.write_bytes(blob[:end])
+        recording = read_recording(cut)
+        flushed = sum(size <= end for size in sizes)
+        # A pose whose chunk is whole but whose index records were cut is recovered too.
+        assert flushed <= len(recording.poses) <= flushed + 1
+        assert recording.truncated == [cut]
+
+
+def test_recording_survives_sigkill(tmp_path: Path) -> None:
+    path = tmp_path / "killed.mcap"
+    script = textwrap.dedent(
+        f"""
+        import sys, time
+        from pathlib import Path
+        from katanad.recording.writer import CampaignRecorder
+        rec = CampaignRecorder(Path({str(path)!r}), {{}})
+        for i in range(1000):
+            rec.pose({{"pose_index": i, "q_deg": [0, 10, 20, 30, 40], "encoder": [0] * 5,
+                       "position_mm": [300, -200, 100], "orientation_deg": None, "samples": 1,
+                       "std_mm": [0, 0, 0]}})
+            if i == 7:
+                print("ready", flush=True)
+            time.sleep(0.01)
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=10)
+    recording = read_recording(path)
+    assert len(recording.poses) >= 8
+    assert [p["pose_index"] for p in recording.poses] == list(range(len(recording.poses)))
+
+
+def test_calibrate_and_export_read_a_truncated_recording(
+    tmp_path: Path, simulated: tuple[Measurements, Measurements]
+) -> None:
+    path = tmp_path / "campaign.mcap"
+    sizes = record(path, simulated[0], 118)
+    path.write_bytes(path.read_bytes()[: sizes[99] + 10])  # killed while measuring pose 100
+    done = subprocess.run(
+        [sys.executable, "-m", "katanad", "calibrate", str(path), "--holdout", "0", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "100 complete pose(s) recovered" in done.stderr
+    assert json.loads(done.stdout)["calibration"]["poses"] == 100
+    csv = tmp_path / "poses.csv"
+    exported = subprocess.run(
+        [sys.executable, "-m", "katanad", "export", str(path), "--csv", str(csv)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert exported.returncode == 0, exported.stderr
+    table = read_measurements(csv)
+    np.testing.assert_allclose(table.measurements.q_deg, simulated[0].q_deg[:100], atol=1e-6)
+    assert (
+        measurements_from_recording(read_recording(path))[0].pose_id == table.measurements.pose_id
+    )
+
+
+def test_a_file_that_is_not_mcap_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "junk.mcap"
+    path.write_bytes(b"this is not a recording at all")
+    done = subprocess.run(
+        [sys.executable, "-m", "katanad", "calibrate", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert done.returncode == 2
+    assert "junk.mcap: not an MCAP recording" in done.stderr
+    assert "Traceback" not in done.stderr
