@@ -1,0 +1,87 @@
+"""The emulated arm's hidden truth: its real kinematic parameters and non-geometric effects.
+
+A truth file (config/emulator/*.yaml)::
+
+    name: paper-table2
+    parameters: {theta1: -0.061, alpha1: 89.92, ...}   # absolute values; unnamed = nominal
+    serial: 450001                                     # 0x1018:04 base (node id is added)
+    backlash:   {enabled: false, deg: [0.03, 0.05, 0.05, 0.04, 0.03]}
+    deflection: {enabled: false, tool_mass_kg: 0.5, compliance_deg_per_nm: [0, 0.01, ...]}
+
+Backlash is the full play of each joint: the output lags the motor by half of it against the
+last direction of travel. Deflection is compliance times the gravity torque the tool mass puts on
+each joint. Both perturb the true joint angle, never the encoder reading.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from katanad.errors import InputError
+from katanad.kinematics.model import (
+    N_JOINTS,
+    NOMINAL,
+    FloatArray,
+    ParameterError,
+    parameters_from_mapping,
+)
+
+
+def _zeros() -> FloatArray:
+    return np.zeros(N_JOINTS)
+
+
+@dataclass(frozen=True)
+class Truth:
+    """What the emulated arm really is. ``params`` is the full 23-vector."""
+
+    params: FloatArray = field(default_factory=lambda: NOMINAL.copy())
+    name: str = "nominal"
+    serial: int = 450000
+    backlash: bool = False
+    backlash_deg: FloatArray = field(default_factory=_zeros)
+    deflection: bool = False
+    tool_mass_kg: float = 0.0
+    compliance_deg_per_nm: FloatArray = field(default_factory=_zeros)
+
+
+def _joint_vector(section: Mapping[str, Any], key: str, where: str) -> FloatArray:
+    values = np.asarray(section.get(key, [0.0] * N_JOINTS), dtype=float)
+    if values.shape != (N_JOINTS,):
+        raise InputError(f"{where}: {key} must list {N_JOINTS} numbers")
+    return values
+
+
+def load_truth(path: str | Path) -> Truth:
+    """Read a truth file; errors name the file and the key."""
+    where = str(path)
+    try:
+        doc = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise InputError(f"{where}: cannot read truth file: {exc}") from exc
+    if not isinstance(doc, dict):
+        raise InputError(f"{where}: expected a mapping at the top level")
+    backlash = doc.get("backlash") or {}
+    deflection = doc.get("deflection") or {}
+    try:
+        params = parameters_from_mapping(doc.get("parameters") or {})
+        return Truth(
+            params=params,
+            name=str(doc.get("name", Path(path).stem)),
+            serial=int(doc.get("serial", 450000)),
+            backlash=bool(backlash.get("enabled", False)),
+            backlash_deg=_joint_vector(backlash, "deg", f"{where}: backlash"),
+            deflection=bool(deflection.get("enabled", False)),
+            tool_mass_kg=float(deflection.get("tool_mass_kg", 0.0)),
+            compliance_deg_per_nm=_joint_vector(
+                deflection, "compliance_deg_per_nm", f"{where}: deflection"
+            ),
+        )
+    except (ParameterError, TypeError, ValueError, AttributeError) as exc:
+        raise InputError(f"{where}: {exc}") from exc

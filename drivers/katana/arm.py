@@ -1,0 +1,531 @@
+"""The Katana 450 motor-bus client: CANopen (CiA 301 + 402 profile position) on any python-can bus.
+
+Synchronous by design: every call runs to completion (or raises) on the caller's thread. The only
+threads are the ones python-can and canopen own (the bus notifier), and ``close()`` ends them.
+
+Safety rules the code keeps:
+- a target is checked against the software limits before any frame that could move the arm;
+- all joints start on one SYNC and their profiles are scaled to arrive together;
+- any fault seen while the arm moves (following error, EMCY, lost heartbeat, timeout) quick-stops
+  every joint before the typed exception leaves, so the arm is left holding, never moving.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager, suppress
+from dataclasses import dataclass, field
+from functools import partial
+from typing import Any
+
+import can
+import canopen
+import numpy as np
+from canopen.emcy import EmcyError
+from canopen.pdo import PdoMap
+from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
+from numpy.typing import NDArray
+
+from drivers.katana import cia402 as od
+from drivers.katana.cia402 import ALL_NODES, JOINT_NODES, Control, Status
+from drivers.katana.encoding import (
+    COUNTS_PER_DEG,
+    SOFT_LIMITS_COUNTS,
+    IntArray,
+    counts_to_model,
+    link_records,
+    model_to_counts,
+    params_from_records,
+)
+from drivers.katana.errors import (
+    BootError,
+    BusError,
+    EmergencyError,
+    FollowingError,
+    LimitError,
+    MoveTimeoutError,
+    NodeLostError,
+    NotHomedError,
+    ParameterWriteError,
+)
+from katanad.errors import InputError
+from katanad.kinematics.model import JOINT_LIMITS, N_JOINTS, FloatArray
+from protocols.katana450 import eds_for_node
+
+PRODUCT_CODE = 450
+_NMT_RESET_COMMUNICATION = 0x82
+_BOOT_UP = 0
+_OPERATIONAL = 5
+_SDO_ERRORS = (SdoAbortedError, SdoCommunicationError, can.CanError)
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """Where the bus is: any python-can interface; ``options`` go to ``can.Bus`` unchanged
+    (``host``/``port`` for socketcand, ``fd`` for adapters that have it, ...)."""
+
+    interface: str = "socketcan"
+    channel: str = "can0"
+    bitrate: int = 1_000_000
+    options: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ArmSettings:
+    """Driver behaviour. Velocities are per joint, in model degrees."""
+
+    heartbeat_ms: int = 100  # written to every node's 0x1017; 3 silent periods = node lost
+    boot_timeout_s: float = 5.0
+    sync_timeout_s: float = 0.25  # wait for all TPDOs after one SYNC
+    poll_period_s: float = 0.01  # SYNC rate while the arm moves (100 Hz)
+    velocity_deg_s: float = 40.0  # of the joint that moves furthest
+    acceleration_deg_s2: float = 80.0
+    following_error_deg: float = 2.0  # 0x6065 window: the collision threshold
+    move_timeout_s: float = 60.0
+
+
+@dataclass(frozen=True)
+class JointState:
+    """All five joints sampled on one SYNC."""
+
+    counts: IntArray  # (5,) encoder counts as the nodes report them
+    q_deg: FloatArray  # (5,) the same as model joint angles
+    status: NDArray[np.uint16]  # (5,) CiA 402 statuswords
+
+    @property
+    def target_reached(self) -> bool:
+        return bool(np.all(self.status & Status.TARGET_REACHED))
+
+
+@dataclass(frozen=True)
+class StoredModel:
+    """The kinematic model the arm holds: 23 parameters plus each node's calibration stamp/id."""
+
+    params: FloatArray
+    stamps: dict[int, int]
+    calibration_ids: dict[int, int]
+
+
+@dataclass
+class _Sample:
+    position: int
+    status: int
+
+
+class KatanaArm:
+    """One connection to a Katana 450 motor bus. Connects, boots and enables on construction.
+
+    Use as a context manager (or call ``close()``): that stops the bus threads.
+    """
+
+    def __init__(self, bus: BusConfig, settings: ArmSettings | None = None) -> None:
+        self.settings = settings or ArmSettings()
+        self._network = canopen.Network()
+        self._network.NOTIFIER_CYCLE = 0.05  # so close() never waits long for the notifier
+        self._lock = threading.Condition()
+        self._heartbeat_at: dict[int, float] = {}
+        self._nmt_state: dict[int, int] = {}
+        self._booted: set[int] = set()
+        self._emcy: list[tuple[int, EmcyError]] = []
+        self._samples: dict[int, _Sample] = {}
+        self._closed = False
+        self._nodes: dict[int, canopen.RemoteNode] = {}
+        for node_id in ALL_NODES:
+            node = canopen.RemoteNode(node_id, str(eds_for_node(node_id)))
+            self._network.add_node(node)
+            node.sdo.MAX_RETRIES = 3  # a lost frame costs one response timeout, not the call
+            node.nmt.add_heartbeat_callback(partial(self._on_heartbeat, node_id))
+            node.emcy.add_callback(partial(self._on_emcy, node_id))
+            self._nodes[node_id] = node
+        try:
+            self._network.connect(
+                interface=bus.interface, channel=bus.channel, bitrate=bus.bitrate, **bus.options
+            )
+        except (can.CanError, OSError, ValueError, TypeError) as exc:
+            self._closed = True
+            raise BootError(
+                None, f"cannot open {bus.interface} channel {bus.channel}: {exc}"
+            ) from exc
+        try:
+            self._boot()
+            self.model = self.read_model()
+        except BaseException:
+            self.close()
+            raise
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    def __enter__(self) -> KatanaArm:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Disconnect and stop every bus thread. The arm keeps holding where it is."""
+        if self._closed:
+            return
+        self._closed = True
+        self._network.disconnect()
+
+    def _boot(self) -> None:
+        """NMT reset-communication, wait for every boot-up, configure, enable, go operational."""
+        self._network.nmt.send_command(_NMT_RESET_COMMUNICATION)
+        deadline = time.monotonic() + self.settings.boot_timeout_s
+        with self._lock:
+            while not self._booted.issuperset(ALL_NODES):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    missing = sorted(set(ALL_NODES) - self._booted)
+                    raise BootError(
+                        missing[0], f"no boot-up within {self.settings.boot_timeout_s} s"
+                    )
+                self._lock.wait(left)
+        for node_id, node in self._nodes.items():
+            with self._sdo_fault(node_id, "identity"):
+                product = node.sdo[od.IDENTITY][2].raw
+            if product != PRODUCT_CODE:
+                raise BootError(node_id, f"product code {product}, expected {PRODUCT_CODE}")
+            with self._sdo_fault(node_id, "heartbeat configuration"):
+                node.sdo[od.HEARTBEAT_TIME].raw = self.settings.heartbeat_ms
+        for joint in JOINT_NODES:
+            node = self._nodes[joint]
+            # The EDS defaults are the nodes' PDO mapping: no SDO round trips needed.
+            node.tpdo.read(from_od=True)  # type: ignore[no-untyped-call]
+            node.rpdo.read(from_od=True)  # type: ignore[no-untyped-call]
+            node.tpdo[1].add_callback(partial(self._on_tpdo, joint))
+            lower, upper = SOFT_LIMITS_COUNTS[joint - 1]
+            window = abs(self.settings.following_error_deg * COUNTS_PER_DEG[joint - 1])
+            with self._sdo_fault(joint, "drive configuration"):
+                node.sdo[od.SOFTWARE_LIMITS][1].raw = int(lower)
+                node.sdo[od.SOFTWARE_LIMITS][2].raw = int(upper)
+                node.sdo[od.FOLLOWING_ERROR_WINDOW].raw = round(window)
+                node.sdo[od.MODE].raw = od.MODE_PROFILE_POSITION
+                for command in (Control.SHUTDOWN, Control.SWITCH_ON, Control.ENABLE_OPERATION):
+                    node.sdo[od.CONTROLWORD].raw = command
+        self._network.nmt.state = "OPERATIONAL"
+        now = time.monotonic()
+        with self._lock:
+            self._heartbeat_at = dict.fromkeys(ALL_NODES, now)
+            self._nmt_state = dict.fromkeys(ALL_NODES, _OPERATIONAL)
+
+    # -- callbacks (notifier thread) ---------------------------------------------------------
+
+    def _on_heartbeat(self, node_id: int, state: int) -> None:
+        with self._lock:
+            self._heartbeat_at[node_id] = time.monotonic()
+            self._nmt_state[node_id] = state
+            if state == _BOOT_UP:
+                self._booted.add(node_id)
+            self._lock.notify_all()
+
+    def _on_emcy(self, node_id: int, entry: EmcyError) -> None:
+        if entry.code & 0xFF00 == 0:  # error reset: nothing to report
+            return
+        with self._lock:
+            self._emcy.append((node_id, entry))
+            self._lock.notify_all()
+
+    def _on_tpdo(self, joint: int, pdo: PdoMap) -> None:
+        sample = _Sample(int(pdo["Position actual value"].raw), int(pdo["Statusword"].raw))
+        with self._lock:
+            self._samples[joint] = sample
+            self._lock.notify_all()
+
+    # -- faults ------------------------------------------------------------------------------
+
+    def check(self) -> None:
+        """Raise the first pending fault: an EMCY, or a node silent for 3 heartbeat periods."""
+        with self._lock:
+            if self._emcy:
+                node_id, entry = self._emcy.pop(0)
+                if entry.code == od.EMCY_FOLLOWING_ERROR:
+                    raise FollowingError(node_id, f"following error (EMCY 0x{entry.code:04X})")
+                raise EmergencyError(node_id, entry.code, entry.get_desc())
+            limit = 3 * self.settings.heartbeat_ms / 1000.0
+            now = time.monotonic()
+            for node_id in ALL_NODES:
+                silent = now - self._heartbeat_at[node_id]
+                if silent > limit:
+                    raise NodeLostError(node_id, f"no heartbeat for {silent * 1000:.0f} ms")
+                if self._nmt_state[node_id] != _OPERATIONAL:
+                    raise NodeLostError(
+                        node_id, f"left OPERATIONAL (NMT state {self._nmt_state[node_id]})"
+                    )
+
+    @contextmanager
+    def _sdo_fault(self, node_id: int, what: str) -> Iterator[None]:
+        """Turn SDO and bus errors into a BusError naming the node."""
+        try:
+            yield
+        except _SDO_ERRORS as exc:
+            raise BusError(node_id, f"{what}: {exc}") from exc
+
+    # -- joint state -------------------------------------------------------------------------
+
+    def _sync_round(self) -> dict[int, _Sample]:
+        """One SYNC, and the TPDOs (position + statusword) that answer it within the timeout."""
+        with self._lock:
+            self._samples.clear()
+        self._network.sync.transmit()
+        deadline = time.monotonic() + self.settings.sync_timeout_s
+        with self._lock:
+            while len(self._samples) < N_JOINTS and time.monotonic() < deadline:
+                self._lock.wait(deadline - time.monotonic())
+            return dict(self._samples)
+
+    def _sample(self) -> JointState:
+        """All five joints on one SYNC (three tries: a lost frame is not yet a fault)."""
+        for _ in range(3):
+            samples = self._sync_round()
+            if len(samples) == N_JOINTS:
+                counts = np.array([samples[j].position for j in JOINT_NODES], dtype=np.int64)
+                status = np.array([samples[j].status for j in JOINT_NODES], dtype=np.uint16)
+                return JointState(counts, counts_to_model(counts), status)
+            missing = next(j for j in JOINT_NODES if j not in samples)
+            self.check()  # a lost node explains the missing PDO better than a timeout
+        raise BusError(missing, "no TPDO after 3 SYNCs")
+
+    def read_positions(self) -> JointState:
+        """All joint positions at once (one SYNC), as counts and as model angles."""
+        self.check()
+        return self._sample()
+
+    # -- motion ------------------------------------------------------------------------------
+
+    def _send_control(self, controlword: int, targets: IntArray | None = None) -> None:
+        """RPDO to every joint, then SYNC: the joints apply it together, and their TPDOs
+        answering that SYNC confirm it was applied."""
+        for joint in JOINT_NODES:
+            rpdo = self._nodes[joint].rpdo[1]
+            if targets is not None:
+                rpdo["Target position"].raw = int(targets[joint - 1])
+            rpdo["Controlword"].raw = controlword
+            rpdo.transmit()
+        self._sync_round()
+
+    def stop(self) -> None:
+        """Quick-stop all joints: each brakes and holds (a later move re-enables them)."""
+        self._send_control(Control.QUICK_STOP)
+
+    def _halt_and_raise(self, exc: BaseException) -> None:
+        """Leave the arm holding, whatever else is wrong, then report ``exc``."""
+        with suppress(can.CanError, OSError, RuntimeError):  # the bus itself may be the fault
+            self.stop()
+        raise exc
+
+    def check_limits(self, q_deg: FloatArray) -> FloatArray:
+        """``q_deg`` as a (5,) array if every joint is inside the software limits."""
+        q = np.asarray(q_deg, dtype=float)
+        if q.shape != (N_JOINTS,) or not np.all(np.isfinite(q)):
+            raise InputError(f"a target is {N_JOINTS} finite joint angles, got {q_deg!r}")
+        outside = (q < JOINT_LIMITS[:, 0]) | (q > JOINT_LIMITS[:, 1])
+        if np.any(outside):
+            j = int(np.argmax(outside))
+            raise LimitError(j + 1, float(q[j]), *map(float, JOINT_LIMITS[j]))
+        return q
+
+    def move_to(
+        self,
+        q_deg: FloatArray,
+        velocity_deg_s: float | None = None,
+        timeout_s: float | None = None,
+    ) -> JointState:
+        """Move all five joints to ``q_deg`` (model angles); start together, arrive together.
+
+        Each joint's velocity and acceleration are scaled by its share of the longest travel, so
+        the five trapezoidal profiles have one shape and one duration.
+        """
+        q = self.check_limits(q_deg)
+        self.check()
+        self._require_homed()
+        start = self._sample()
+        travel = np.abs(q - start.q_deg)
+        share = travel / travel.max() if travel.max() > 0 else np.ones(N_JOINTS)
+        velocity = (velocity_deg_s or self.settings.velocity_deg_s) * share
+        accel = self.settings.acceleration_deg_s2 * share
+        cpd = np.abs(COUNTS_PER_DEG)
+        for joint in JOINT_NODES:
+            i = joint - 1
+            sdo = self._nodes[joint].sdo
+            with self._sdo_fault(joint, "motion profile"):
+                sdo[od.PROFILE_VELOCITY].raw = max(1, round(velocity[i] * cpd[i]))
+                sdo[od.PROFILE_ACCELERATION].raw = max(1, round(accel[i] * cpd[i]))
+                sdo[od.PROFILE_DECELERATION].raw = max(1, round(accel[i] * cpd[i]))
+        start_cw = Control.ENABLE_OPERATION | Control.NEW_SET_POINT | Control.CHANGE_IMMEDIATELY
+        self._send_control(start_cw, model_to_counts(q))
+        self._send_control(Control.ENABLE_OPERATION)  # set-point handshake: bit 4 back to 0
+        return self._wait(lambda s: s.target_reached, timeout_s, "move")
+
+    def _wait(
+        self, done: Callable[[JointState], bool], timeout_s: float | None, what: str
+    ) -> JointState:
+        """Poll with SYNC until ``done``; any fault on the way halts the arm and is raised."""
+        deadline = time.monotonic() + (timeout_s or self.settings.move_timeout_s)
+        while True:
+            try:
+                self.check()
+                state = self._sample()
+            except BusError as exc:
+                self._halt_and_raise(exc)
+            faulted = state.status & (Status.FAULT | Status.FOLLOWING_ERROR)
+            if np.any(faulted):
+                j = int(np.argmax(faulted != 0))
+                self._halt_and_raise(self._fault_of(j + 1, int(state.status[j]), what))
+            if done(state):
+                return state
+            if time.monotonic() > deadline:
+                self._halt_and_raise(MoveTimeoutError(None, f"{what} not finished in time"))
+            time.sleep(self.settings.poll_period_s)
+
+    def _fault_of(self, joint: int, status: int, what: str) -> BusError:
+        """The typed fault of a joint whose statusword shows one (its EMCY, when it came)."""
+        try:
+            self.check()
+        except BusError as exc:
+            return exc
+        if status & Status.FOLLOWING_ERROR:
+            kind = "homing error" if what == "homing" else "following error"
+            return FollowingError(joint, f"{kind} (statusword 0x{status:04X})")
+        return BusError(joint, f"drive fault during {what} (statusword 0x{status:04X})")
+
+    def recover(self) -> None:
+        """Fault-reset and re-enable every joint (after a collision or EMCY has been dealt with)."""
+        for joint in JOINT_NODES:
+            with self._sdo_fault(joint, "fault reset"):
+                sdo = self._nodes[joint].sdo
+                for command in (
+                    Control.FAULT_RESET,
+                    Control.SHUTDOWN,
+                    Control.SWITCH_ON,
+                    Control.ENABLE_OPERATION,
+                ):
+                    sdo[od.CONTROLWORD].raw = command
+        with self._lock:
+            self._emcy.clear()
+        self.check()
+
+    # -- homing (mechanical-stop calibration) ------------------------------------------------
+
+    def needs_homing(self) -> bool:
+        """Whether any joint's encoder is unreferenced (after power-on, before calibration)."""
+        return bool(self._unreferenced())
+
+    def _unreferenced(self) -> list[int]:
+        out = []
+        for joint in JOINT_NODES:
+            with self._sdo_fault(joint, "reference state"):
+                if not self._nodes[joint].sdo[od.ENCODER_REFERENCED].raw:
+                    out.append(joint)
+        return out
+
+    def _require_homed(self) -> None:
+        missing = self._unreferenced()
+        if missing:
+            raise NotHomedError(missing[0], "encoder not referenced; run the calibration (home)")
+
+    def home(self, timeout_s: float | None = None) -> JointState:
+        """KNI's power-on calibration: each joint in turn drives to its mechanical stop, where its
+        encoder is set to ``encoderOffset`` (CiA 402 homing mode, vendor method -1)."""
+        self.check()
+        for joint in JOINT_NODES:
+            sdo = self._nodes[joint].sdo
+            with self._sdo_fault(joint, "homing setup"):
+                sdo[od.HOMING_METHOD].raw = od.HOMING_MECHANICAL_STOP
+                sdo[od.MODE].raw = od.MODE_HOMING
+                sdo[od.CONTROLWORD].raw = Control.ENABLE_OPERATION | Control.NEW_SET_POINT
+            index = joint - 1
+
+            def attained(state: JointState, i: int = index) -> bool:
+                return bool(state.status[i] & Status.SET_POINT_ACK)
+
+            self._wait(attained, timeout_s, "homing")
+            with self._sdo_fault(joint, "homing end"):
+                sdo[od.CONTROLWORD].raw = Control.ENABLE_OPERATION
+                sdo[od.MODE].raw = od.MODE_PROFILE_POSITION
+        self._require_homed()
+        return self._sample()
+
+    # -- the stored model (0x2100-0x2102) ----------------------------------------------------
+
+    def _read_node_model(self, node_id: int) -> tuple[tuple[float, ...], int, int]:
+        sdo = self._nodes[node_id].sdo
+        with self._sdo_fault(node_id, "reading link parameters"):
+            record = tuple(float(sdo[od.LINK_PARAMETERS][s].raw) for s in range(1, 6))
+            return record, int(sdo[od.CALIBRATION_STAMP].raw), int(sdo[od.CALIBRATION_ID].raw)
+
+    def read_model(self) -> StoredModel:
+        """The kinematic model stored in the arm's nodes."""
+        per_node = {n: self._read_node_model(n) for n in ALL_NODES}
+        return StoredModel(
+            params_from_records({n: v[0] for n, v in per_node.items()}),
+            {n: v[1] for n, v in per_node.items()},
+            {n: v[2] for n, v in per_node.items()},
+        )
+
+    def _write_node_model(
+        self, node_id: int, record: tuple[float, ...], stamp: int, cal: int
+    ) -> None:
+        """Download one node's record, stamp and id, and verify them by reading back."""
+        sdo = self._nodes[node_id].sdo
+        with self._sdo_fault(node_id, "writing link parameters"):
+            for sub, value in enumerate(record, start=1):
+                sdo[od.LINK_PARAMETERS][sub].raw = value
+            sdo[od.CALIBRATION_STAMP].raw = stamp
+            sdo[od.CALIBRATION_ID].raw = cal
+        if self._read_node_model(node_id) != (record, stamp, cal):
+            raise ParameterWriteError(node_id, "read-back differs from what was written")
+
+    def _store(self, node_id: int) -> None:
+        with self._sdo_fault(node_id, "store (0x1010)"):
+            self._nodes[node_id].sdo[od.STORE_PARAMETERS][1].raw = od.SAVE_SIGNATURE
+
+    def write_model(
+        self, params: FloatArray, calibration_id: int, stamp: int | None = None
+    ) -> StoredModel:
+        """Write, verify and store the 23 parameters in all six nodes: all or nothing.
+
+        If any node fails (write, read-back or store), every node touched gets its previous
+        values back (and is stored again if it had been), then ParameterWriteError is raised.
+        Values are stored as REAL32; the returned model is what the arm now holds.
+        """
+        records = link_records(np.asarray(params, dtype=float))
+        stamp = int(time.time()) if stamp is None else stamp
+        before = {n: self._read_node_model(n) for n in ALL_NODES}
+        touched: list[int] = []
+        stored: list[int] = []
+        try:
+            for node_id in ALL_NODES:
+                touched.append(node_id)
+                self._write_node_model(node_id, records[node_id], stamp, calibration_id)
+            for node_id in ALL_NODES:
+                self._store(node_id)
+                stored.append(node_id)
+        except BusError as exc:
+            restored = self._restore(before, touched, stored)
+            outcome = "previous parameters restored" if restored else "RESTORE FAILED"
+            raise ParameterWriteError(exc.node, f"{exc.detail}; {outcome}") from exc
+        self.model = self.read_model()
+        return self.model
+
+    def _restore(
+        self,
+        before: Mapping[int, tuple[tuple[float, ...], int, int]],
+        touched: list[int],
+        stored: list[int],
+    ) -> bool:
+        """Put ``before`` back into the touched nodes; True if every one verified. A node that
+        still holds its old values (it refused the write) is left alone."""
+        ok = True
+        for node_id in touched:
+            try:
+                if node_id not in stored and self._read_node_model(node_id) == before[node_id]:
+                    continue
+                self._write_node_model(node_id, *before[node_id])
+                if node_id in stored:
+                    self._store(node_id)
+            except BusError:
+                ok = False
+        return ok

@@ -1,0 +1,104 @@
+"""Motor-bus test rigs: an emulated arm on a private virtual channel, reached by the driver either
+directly (python-can ``virtual``) or through the loopback socketcand bridge.
+
+Used by the ``test_bus_*`` modules via ``pytest_plugins``; every rig gets a unique channel name,
+a free port and its own non-volatile memory directory, and is torn down after the test.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+from drivers.emulator.arm import ArmEmulator
+from drivers.emulator.socketcand import SocketcandServer
+from drivers.emulator.truth import Truth
+from drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
+from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
+
+TRANSPORTS = ("virtual", "socketcand")
+HEARTBEAT_MS = 50
+SETTINGS = ArmSettings(heartbeat_ms=HEARTBEAT_MS, boot_timeout_s=3.0)
+TABLE2_TRUTH = Truth(params=parameters_from_mapping(PAPER_TABLE2), name="paper-table2")
+
+
+@dataclass
+class Rig:
+    """An emulated arm plus how the driver reaches it; ``restart()`` power-cycles the arm."""
+
+    transport: str
+    state_dir: Path
+    speed: float
+    truth: Truth
+    channel: str = field(default_factory=lambda: f"katanad-test-{uuid.uuid4().hex}")
+    server: SocketcandServer | None = None
+    arms: list[KatanaArm] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.emulator = self._power_on()
+        if self.transport == "socketcand":
+            self.server = SocketcandServer(self.channel)
+
+    def _power_on(self) -> ArmEmulator:
+        return ArmEmulator(self.channel, self.truth, speed=self.speed, state_dir=self.state_dir)
+
+    @property
+    def bus(self) -> BusConfig:
+        if self.server is None:
+            return BusConfig(interface="virtual", channel=self.channel)
+        return BusConfig(
+            "socketcand", "can0", options={"host": "127.0.0.1", "port": self.server.port}
+        )
+
+    def connect(self, home: bool = True, settings: ArmSettings = SETTINGS) -> KatanaArm:
+        arm = KatanaArm(self.bus, settings)
+        self.arms.append(arm)
+        if home:
+            arm.home()
+        return arm
+
+    def restart(self) -> None:
+        """Power-cycle the emulated arm (same channel, same non-volatile memory)."""
+        self.emulator.close()
+        self.emulator = self._power_on()
+
+    def close(self) -> None:
+        for arm in self.arms:
+            arm.close()
+        if self.server is not None:
+            self.server.close()
+        self.emulator.close()
+
+
+RigFactory = Callable[..., Rig]
+
+
+@pytest.fixture(params=TRANSPORTS)
+def make_rig(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[RigFactory]:
+    """``make_rig(speed=0, truth=TABLE2_TRUTH)`` on the parametrised transport."""
+    rigs: list[Rig] = []
+
+    def make(speed: float = 0.0, truth: Truth = TABLE2_TRUTH) -> Rig:
+        rig = Rig(request.param, tmp_path / f"nvm{len(rigs)}", speed, truth)
+        rigs.append(rig)
+        return rig
+
+    yield make
+    for rig in rigs:
+        rig.close()
+
+
+@pytest.fixture
+def rig(make_rig: RigFactory) -> Rig:
+    """An instant-motion (speed 0) rig."""
+    return make_rig()
+
+
+@pytest.fixture
+def arm(rig: Rig) -> KatanaArm:
+    """The driver connected to ``rig`` and homed."""
+    return rig.connect()

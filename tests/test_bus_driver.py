@@ -1,0 +1,187 @@
+"""The Katana 450 driver against the emulator, over both transports (virtual and socketcand)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pytest
+
+from drivers.katana import cia402 as co
+from drivers.katana.arm import ArmSettings, KatanaArm, StoredModel
+from drivers.katana.encoding import ENCODER_OFFSET, as_stored, counts_to_model, model_to_counts
+from drivers.katana.errors import (
+    BusError,
+    FollowingError,
+    LimitError,
+    NodeLostError,
+    NotHomedError,
+    ParameterWriteError,
+)
+from katanad.kinematics.model import NOMINAL, PAPER_TABLE2, parameters_from_mapping
+
+if TYPE_CHECKING:
+    from bus_fixtures import Rig, RigFactory
+
+pytest_plugins = ("bus_fixtures",)
+
+TARGET = np.array([35.0, 60.0, -45.0, 20.0, -90.0])
+CALIBRATED = parameters_from_mapping(PAPER_TABLE2)
+
+
+def _assert_same_model(a: StoredModel, b: StoredModel) -> None:
+    np.testing.assert_array_equal(a.params, b.params)
+    assert (a.stamps, a.calibration_ids) == (b.stamps, b.calibration_ids)
+
+
+def _emulated_counts(rig: Rig) -> np.ndarray:
+    return np.array([rig.emulator.drives[j].encoder() for j in co.JOINT_NODES])
+
+
+def test_boot_goes_operational_and_reads_the_factory_model(rig: Rig) -> None:
+    with rig.connect(home=False) as arm:
+        assert all(node.nmt.state == "OPERATIONAL" for node in rig.emulator.nodes.values())
+        assert all(d.state == "enabled" for d in rig.emulator.drives.values())
+        np.testing.assert_array_equal(arm.model.params, as_stored(NOMINAL))
+        assert set(arm.model.calibration_ids.values()) == {0}
+
+
+def test_power_on_needs_homing_and_refuses_moves_until_homed(rig: Rig) -> None:
+    arm = rig.connect(home=False)
+    assert arm.needs_homing()
+    with pytest.raises(NotHomedError):
+        arm.move_to(TARGET)
+    state = arm.home()
+    assert not arm.needs_homing()
+    np.testing.assert_array_equal(state.counts, ENCODER_OFFSET.astype(int))
+
+
+def test_read_positions_counts_and_model_angles(rig: Rig, arm: KatanaArm) -> None:
+    state = arm.read_positions()
+    np.testing.assert_array_equal(state.counts, _emulated_counts(rig))
+    np.testing.assert_allclose(state.q_deg, counts_to_model(state.counts))
+    assert state.target_reached
+
+
+def test_five_joint_move_starts_and_arrives_together(rig: Rig, arm: KatanaArm) -> None:
+    state = arm.move_to(TARGET)
+    records = [rig.emulator.motion_record(j) for j in co.JOINT_NODES]
+    assert len({r.start for r in records}) == 1  # one SYNC started all five
+    durations = np.array([r.duration for r in records])
+    assert durations.min() > 1.0
+    np.testing.assert_allclose(durations, durations.max(), rtol=2e-3)
+    np.testing.assert_array_equal([r.target for r in records], model_to_counts(TARGET))
+    assert np.all(np.abs(state.counts - model_to_counts(TARGET)) <= 2)  # held within 2 counts
+    np.testing.assert_allclose(state.q_deg, TARGET, atol=0.02)
+
+
+def test_move_in_emulated_time_arrives_together(make_rig: RigFactory) -> None:
+    rig = make_rig(speed=40.0)
+    arm = rig.connect()
+    state = arm.move_to(TARGET)
+    records = [rig.emulator.motion_record(j) for j in co.JOINT_NODES]
+    assert state.target_reached
+    assert rig.emulator.clock.now() >= records[0].start + max(r.duration for r in records)
+    np.testing.assert_allclose(state.q_deg, TARGET, atol=0.02)
+
+
+def test_out_of_limit_target_is_refused_before_anything_moves(rig: Rig, arm: KatanaArm) -> None:
+    before = [rig.emulator.motion_record(j) for j in co.JOINT_NODES]
+    counts = _emulated_counts(rig)
+    with pytest.raises(LimitError, match="joint 2") as info:
+        arm.move_to(np.array([0.0, 110.0, 0.0, 0.0, 0.0]))
+    assert info.value.node == 2
+    assert [rig.emulator.motion_record(j) for j in co.JOINT_NODES] == before
+    np.testing.assert_array_equal(_emulated_counts(rig), counts)
+
+
+def test_collision_is_reported_with_its_joint_and_the_arm_holds(rig: Rig, arm: KatanaArm) -> None:
+    rig.emulator.force_following_error(3)
+    with pytest.raises(FollowingError, match="joint 3") as info:
+        arm.move_to(TARGET)
+    assert info.value.node == 3
+    drives = rig.emulator.drives
+    assert drives[3].state == "fault"
+    assert all(drives[j].state == "quick_stop" for j in (1, 2, 4, 5))
+    held = arm.read_positions().counts
+    np.testing.assert_array_equal(arm.read_positions().counts, held)
+    arm.recover()
+    np.testing.assert_allclose(arm.move_to(TARGET).q_deg, TARGET, atol=0.02)
+
+
+def test_lost_node_detected_within_three_heartbeat_periods(rig: Rig, arm: KatanaArm) -> None:
+    arm.check()
+    rig.emulator.silence(4)
+    silenced = time.monotonic()
+    with pytest.raises(NodeLostError, match="joint 4") as info:
+        while True:
+            arm.check()
+            time.sleep(0.005)
+    detected = time.monotonic() - silenced
+    assert info.value.node == 4
+    period = arm.settings.heartbeat_ms / 1000.0
+    assert 2 * period <= detected <= 3 * period + 0.1  # last beat <= 1 period before silence
+
+
+def test_node_lost_during_a_move_halts_the_others(make_rig: RigFactory) -> None:
+    rig = make_rig(speed=1.0)
+    arm = rig.connect()
+    timer = threading.Timer(0.1, rig.emulator.silence, (2,))
+    timer.start()
+    try:
+        with pytest.raises(NodeLostError) as info:
+            arm.move_to(TARGET)
+    finally:
+        timer.join()
+    assert info.value.node == 2
+    assert all(rig.emulator.drives[j].state == "quick_stop" for j in (1, 3, 4, 5))
+
+
+def test_parameters_written_read_back_stored_and_survive_restart(rig: Rig, arm: KatanaArm) -> None:
+    model = arm.write_model(CALIBRATED, calibration_id=7, stamp=1_765_520_000)
+    np.testing.assert_array_equal(model.params, as_stored(CALIBRATED))
+    assert set(model.calibration_ids.values()) == {7}
+    assert set(model.stamps.values()) == {1_765_520_000}
+    arm.close()
+    rig.restart()
+    again = rig.connect(home=False)
+    np.testing.assert_array_equal(again.model.params, as_stored(CALIBRATED))
+    assert again.model.calibration_ids == model.calibration_ids
+
+
+@pytest.mark.parametrize(("node", "index"), [(4, co.LINK_PARAMETERS), (5, co.STORE_PARAMETERS)])
+def test_failed_write_is_rolled_back(rig: Rig, arm: KatanaArm, node: int, index: int) -> None:
+    first = arm.write_model(CALIBRATED, calibration_id=1)
+    rig.emulator.refuse_sdo_write(node, index)
+    with pytest.raises(ParameterWriteError, match="restored") as info:
+        arm.write_model(NOMINAL + 0.01, calibration_id=2)
+    assert info.value.node == node
+    _assert_same_model(arm.read_model(), first)
+    arm.close()
+    rig.restart()  # what was stored is the first set, on every node
+    _assert_same_model(rig.connect(home=False).read_model(), first)
+
+
+def test_lost_frames_are_retried(rig: Rig, arm: KatanaArm) -> None:
+    rig.emulator.drop_frames(0x580 + 2)  # one SDO response
+    rig.emulator.drop_frames(0x180 + 3)  # one TPDO
+    _assert_same_model(arm.read_model(), arm.model)
+    np.testing.assert_array_equal(arm.read_positions().counts, _emulated_counts(rig))
+
+
+def test_silent_bus_is_a_boot_error(rig: Rig) -> None:
+    for node in co.ALL_NODES:
+        rig.emulator.silence(node)
+    with pytest.raises(BusError, match="boot-up"):
+        rig.connect(home=False, settings=ArmSettings(boot_timeout_s=0.3))
+
+
+def test_no_thread_left_after_close(make_rig: RigFactory) -> None:
+    before = set(threading.enumerate())
+    rig = make_rig()
+    arm = rig.connect()
+    arm.move_to(TARGET)
+    rig.close()
+    assert set(threading.enumerate()) == before
