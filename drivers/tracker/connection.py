@@ -91,6 +91,32 @@ class Connection:
             self._fill(deadline, f"a message ending in {terminator!r}")
         return self._take(end + len(terminator))
 
+    def discard_complete(self, terminator: bytes) -> None:
+        """Drop every complete message already received (up to the last ``terminator``).
+
+        Reads what the kernel holds without waiting, so a stream reader can skip frames that
+        piled up while nobody was reading (e.g. while the arm moved).
+        """
+        sock = self._require()
+        sock.setblocking(False)
+        try:
+            while True:
+                data = sock.recv(_RECV_CHUNK)
+                if not data:
+                    break  # peer closed: the next read reports it
+                self._buffer += data
+        except (BlockingIOError, InterruptedError):
+            pass
+        except OSError as exc:
+            self.close()
+            raise ConnectionLostError(f"{self._name()}: connection lost: {exc}") from exc
+        finally:
+            if self._sock is not None:
+                self._sock.settimeout(None)
+        end = self._buffer.rfind(terminator)
+        if end >= 0:
+            del self._buffer[: end + len(terminator)]
+
     def _take(self, n: int) -> bytes:
         chunk = bytes(self._buffer[:n])
         del self._buffer[:n]

@@ -45,6 +45,10 @@ class MarkerStreamClient(ReconnectingClient):
         """The next frame with the fitted tool pose, or invalid with the fit's rejection."""
         return frame_from_markers(self.read_markers(timeout_s), self.geometry, self.max_rms_mm)
 
+    def discard_pending(self) -> None:
+        """Skip the lines already received (they may predate the arm's last move)."""
+        self._call(lambda: self._conn.discard_complete(b"\n"))
+
     def _read(self, timeout_s: float) -> MarkerFrame:
         line = self._conn.read_until(b"\n", timeout_s, MAX_LINE_BYTES)
         return decode_marker_line(line, self.geometry.count)

@@ -39,3 +39,7 @@ class FrameSource(Protocol):
     def next_frame(self, timeout_s: float) -> TrackerFrame:
         """The next frame not delivered before, waiting at most ``timeout_s``."""
         ...
+
+    def discard_pending(self) -> None:
+        """Forget frames that arrived before now, so the next frame is a fresh one."""
+        ...

@@ -89,6 +89,9 @@ class NdiClient(ReconnectingClient):
                 raise TrackerTimeoutError(f"no new tracker frame within {timeout_s} s")
             time.sleep(self._poll_interval_s)
 
+    def discard_pending(self) -> None:
+        """Nothing to skip: BX always answers with the tracker's latest frame."""
+
     def _command(self, name: str, params: str) -> str:
         self._conn.send(encode_command(name, params), self.timeout_s)
         raw = self._conn.read_until(b"\r", self.timeout_s, _MAX_ASCII_REPLY)

@@ -2,7 +2,8 @@
 
 Outliers are judged per axis against the median with a robust sigma (1.4826 * MAD), so a few
 wild frames cannot inflate the threshold that should catch them; a floor keeps a noiseless
-tracker from rejecting frames that differ by float rounding.
+tracker from rejecting frames that differ by float rounding. At 6 robust sigmas a Gaussian
+sample of 30 frames loses a good frame in about 0.5 % of poses, of 200 frames practically never.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ class SamplingCriteria:
     frames: int = 50
     min_good_fraction: float = 0.8
     max_rms_mm: float = DEFAULT_MAX_RMS_MM
-    outlier_sigmas: float = 5.0
+    outlier_sigmas: float = 6.0
     outlier_floor_mm: float = 0.005
     timeout_s: float = 10.0
 
@@ -65,8 +66,9 @@ class PoseSample:
 
 
 def collect_frames(source: FrameSource, count: int, timeout_s: float) -> list[TrackerFrame]:
-    """Up to ``count`` frames; fewer if the overall ``timeout_s`` runs out first."""
+    """Up to ``count`` fresh frames; fewer if the overall ``timeout_s`` runs out first."""
     deadline = time.monotonic() + timeout_s
+    source.discard_pending()
     frames: list[TrackerFrame] = []
     while len(frames) < count:
         remaining = deadline - time.monotonic()
