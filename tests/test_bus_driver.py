@@ -14,6 +14,7 @@ from drivers.katana.arm import ArmSettings, KatanaArm, StoredModel
 from drivers.katana.encoding import ENCODER_OFFSET, as_stored, counts_to_model, model_to_counts
 from drivers.katana.errors import (
     BusError,
+    EmergencyError,
     FollowingError,
     LimitError,
     NodeLostError,
@@ -185,3 +186,13 @@ def test_no_thread_left_after_close(make_rig: RigFactory) -> None:
     arm.move_to(TARGET)
     rig.close()
     assert set(threading.enumerate()) == before
+
+
+def test_emcy_is_reported_with_its_node_and_code(rig: Rig, arm: KatanaArm) -> None:
+    rig.emulator.nodes[2].emcy.send(0x4310, 0x08)  # drive over-temperature
+    with pytest.raises(EmergencyError, match=r"joint 2.*0x4310") as info:
+        for _ in range(100):
+            arm.check()
+            time.sleep(0.01)
+    assert (info.value.node, info.value.code) == (2, 0x4310)
+    arm.check()  # reported once

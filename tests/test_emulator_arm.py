@@ -1,0 +1,142 @@
+"""The arm emulator's physics and memory: truth files, true pose, effects, non-volatile storage."""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import can
+import canopen
+import numpy as np
+import pytest
+
+from drivers.emulator.arm import ArmEmulator
+from drivers.emulator.truth import Truth, load_truth
+from drivers.katana import cia402 as co
+from drivers.katana.encoding import COUNTS_PER_DEG, counts_to_model
+from katanad.errors import InputError
+from katanad.kinematics.forward import forward_kinematics
+from katanad.kinematics.model import INDEX, NOMINAL, PAPER_TABLE2, parameters_from_mapping
+from protocols.katana450 import JOINT_EDS
+
+if TYPE_CHECKING:
+    from bus_fixtures import Rig, RigFactory
+
+pytest_plugins = ("bus_fixtures",)
+
+CONFIG = Path(__file__).resolve().parents[1] / "config" / "emulator"
+TARGET = np.array([35.0, 60.0, -45.0, 20.0, -90.0])
+COUNT_DEG = 1.0 / np.abs(COUNTS_PER_DEG)  # one encoder count, per joint, in degrees
+
+
+def test_shipped_truth_files() -> None:
+    table2 = load_truth(CONFIG / "paper-table2.yaml")
+    np.testing.assert_array_equal(table2.params, parameters_from_mapping(PAPER_TABLE2))
+    assert not (table2.backlash or table2.deflection)
+    random = load_truth(CONFIG / "random-seed7.yaml")
+    names = list(PAPER_TABLE2)
+    idx = [INDEX[n] for n in names]
+    size = np.abs(table2.params[idx] - NOMINAL[idx])
+    dev = np.abs(random.params[idx] - NOMINAL[idx])
+    moved = size > 0
+    assert np.all(
+        (dev[moved] >= 0.5 * size[moved] - 1e-5) & (dev[moved] <= 1.5 * size[moved] + 1e-5)
+    )
+    assert not np.allclose(random.params, table2.params)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("parameters: {theta9: 1.0}", "theta9"),
+        ("backlash: {deg: [1, 2]}", "backlash: deg must list 5"),
+        ("- just a list", "mapping"),
+    ],
+)
+def test_bad_truth_file_is_named(tmp_path: Path, text: str, message: str) -> None:
+    path = tmp_path / "truth.yaml"
+    path.write_text(text)
+    with pytest.raises(InputError, match=message) as info:
+        load_truth(path)
+    assert str(path) in str(info.value)
+
+
+def test_true_pose_uses_the_truth_and_the_physical_angle(rig: Rig) -> None:
+    arm = rig.connect()
+    read = arm.move_to(TARGET).q_deg
+    q_true = rig.emulator.true_joint_angles()
+    assert np.all(np.abs(q_true - TARGET) <= 3 * COUNT_DEG)  # held within a few counts
+    assert np.all(np.abs(q_true - read) <= COUNT_DEG)  # the encoder quantises it
+    position, rotation = rig.emulator.true_tool_pose()
+    expected = forward_kinematics(q_true[None, :], rig.truth.params)
+    np.testing.assert_allclose(position, expected.position[0])
+    np.testing.assert_allclose(rotation, expected.rotation[0])
+    nominal_guess = forward_kinematics(read[None, :]).position[0]
+    truth_guess = forward_kinematics(read[None, :], rig.truth.params).position[0]
+    assert np.linalg.norm(position - nominal_guess) > 0.5  # what calibration has to find
+    assert np.linalg.norm(position - truth_guess) < 0.05  # only quantisation remains
+
+
+def test_backlash_depends_on_the_approach_direction(make_rig: RigFactory) -> None:
+    truth = dataclasses.replace(load_truth(CONFIG / "paper-table2.yaml"), backlash=True)
+    rig = make_rig(truth=truth)
+    arm = rig.connect()
+    arm.move_to(TARGET - 5.0)
+    from_below = (arm.move_to(TARGET).q_deg, rig.emulator.true_joint_angles())
+    arm.move_to(TARGET + 5.0)
+    from_above = (arm.move_to(TARGET).q_deg, rig.emulator.true_joint_angles())
+    read_shift = from_above[0] - from_below[0]
+    true_shift = from_above[1] - from_below[1]
+    assert np.all(np.abs(read_shift) <= 4 * COUNT_DEG)  # the encoder sees the motor: no play
+    assert np.all(np.abs(true_shift - read_shift - truth.backlash_deg) <= COUNT_DEG)
+
+
+def test_gravity_deflection_scales_with_the_tool_mass(make_rig: RigFactory) -> None:
+    base = load_truth(CONFIG / "paper-table2.yaml")
+    deflections = []
+    for mass in (0.5, 1.0):
+        truth = dataclasses.replace(base, deflection=True, tool_mass_kg=mass)
+        rig = make_rig(truth=truth)
+        rig.connect().move_to(TARGET)
+        motor = counts_to_model([rig.emulator.drives[j].physical() for j in co.JOINT_NODES])
+        deflections.append(rig.emulator.true_joint_angles() - motor)
+    light, heavy = deflections
+    compliant = base.compliance_deg_per_nm > 0
+    assert np.all(np.abs(light[compliant]) > 1e-4)
+    np.testing.assert_array_equal(light[~compliant], 0.0)
+    np.testing.assert_allclose(heavy, 2 * light, rtol=1e-6)
+
+
+def _remote(channel: str, node_id: int) -> tuple[canopen.Network, canopen.RemoteNode]:
+    network = canopen.Network(can.Bus(interface="virtual", channel=channel))
+    network.NOTIFIER_CYCLE = 0.05
+    node = canopen.RemoteNode(node_id, str(JOINT_EDS))
+    network.add_node(node)
+    network.connect()
+    return network, node
+
+
+def test_link_parameters_persist_only_after_a_store(tmp_path: Path) -> None:
+    channel = f"katanad-test-nvm-{tmp_path.name}"
+    a2 = (co.LINK_PARAMETERS, 2)
+    for stored in (False, True):
+        with ArmEmulator(channel, Truth(), speed=0, state_dir=tmp_path):
+            network, node = _remote(channel, 3)
+            node.sdo[a2[0]][a2[1]].raw = 190.25
+            if stored:
+                with pytest.raises(canopen.SdoAbortedError):
+                    node.sdo[co.STORE_PARAMETERS][1].raw = 0x12345678  # not "save"
+                node.sdo[co.STORE_PARAMETERS][1].raw = co.SAVE_SIGNATURE
+            network.disconnect()
+        with ArmEmulator(channel, Truth(), speed=0, state_dir=tmp_path):
+            network, node = _remote(channel, 3)
+            assert node.sdo[a2[0]][a2[1]].raw == (190.25 if stored else 190.0)
+            network.disconnect()
+
+
+def test_emulator_close_leaves_no_thread(tmp_path: Path) -> None:
+    before = set(threading.enumerate())
+    ArmEmulator(f"katanad-test-threads-{tmp_path.name}", speed=0).close()
+    assert set(threading.enumerate()) == before
