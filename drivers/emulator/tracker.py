@@ -354,7 +354,8 @@ class TrackerEmulator:
             session.sock.sendall(data)
         finally:
             session.sock.settimeout(_POLL_S)
-        session.frames_served += is_frame
+        if is_frame:
+            session.frames_served += 1
 
     def _stream_markers(self, session: _Session) -> None:
         """Send every frame in order; a thread more than a second behind skips ahead."""

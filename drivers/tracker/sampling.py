@@ -15,7 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from drivers.tracker.errors import InsufficientFramesError, TrackerTimeoutError
+from drivers.tracker.errors import (
+    InsufficientFramesError,
+    TrackerTimeoutError,
+)
 from drivers.tracker.measurement import FrameSource, TrackerFrame
 from drivers.tracker.rigid import DEFAULT_MAX_RMS_MM
 from drivers.tracker.transform import BaseTransform, rotation_to_base, tracker_to_base
@@ -66,7 +69,11 @@ class PoseSample:
 
 
 def collect_frames(source: FrameSource, count: int, timeout_s: float) -> list[TrackerFrame]:
-    """Up to ``count`` fresh frames; fewer if the overall ``timeout_s`` runs out first."""
+    """Up to ``count`` fresh frames; fewer if the overall ``timeout_s`` runs out first.
+
+    Frames already waiting (from before the arm settled) are skipped first. A tracker that stays
+    unreachable raises :class:`TrackerConnectionError`.
+    """
     deadline = time.monotonic() + timeout_s
     source.discard_pending()
     frames: list[TrackerFrame] = []
