@@ -158,5 +158,5 @@ def test_zxz_matrix_inverts_euler_angles() -> None:
     rotation = forward_kinematics(random_configurations(rng, 40)).rotation
     np.testing.assert_allclose(zxz_matrix(euler_zxz(rotation)), rotation, atol=1e-12)
     assert np.all(rotation_angle(rotation, rotation) < 1e-5)
-    tilted = zxz_matrix(euler_zxz(rotation) + [0.0, 0.5, 0.0])
+    tilted = zxz_matrix(euler_zxz(rotation) + np.array([0.0, 0.5, 0.0]))
     np.testing.assert_allclose(rotation_angle(rotation, tilted), 0.5, atol=1e-6)

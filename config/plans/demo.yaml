@@ -1,0 +1,24 @@
+# Demo campaign against the built-in emulator (in-process, instant moves): what `make demo` runs.
+robot: katana-emu
+bus:
+  kind: emulator
+  truth: ../emulator/paper-table2.yaml
+  speed: 0
+tracker:
+  protocol: ndi
+poses:
+  generator: iso9283-cube
+  count: 118
+  seed: 1
+calibration:
+  method: lm
+write_back:
+  mode: apply
+  min_improvement: 0.5
+verification:
+  enabled: true
+  count: 20
+output:
+  directory: out/campaigns
+zenoh:
+  enabled: false

@@ -1,0 +1,111 @@
+"""A plan's measurement poses: generated or loaded, chosen, ordered, and summarised.
+
+Joins ``katanad.poses`` (where poses can be) with the plan (how many, how fast the arm moves)
+without touching hardware, so ``katanad poses plan.yaml`` shows exactly what a campaign would
+measure.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from katanad.calibration.identifiability import Identifiability, analyse
+from katanad.calibration.problem import EXTENDED_NAMES, extend, linearise_extended
+from katanad.errors import InputError
+from katanad.interchange.csv import read_joint_angles
+from katanad.kinematics.forward import forward_kinematics
+from katanad.kinematics.model import NOMINAL, PAPER_PARAMETERS, PARAMETER_NAMES, FloatArray
+from katanad.plan import Plan
+from katanad.poses.iso9283 import Cube, WorkspaceLimits, cube_poses, largest_cube
+from katanad.poses.optimal import detmax
+from katanad.poses.sequence import Motion, Sequence, SequencingError, sequence_poses
+
+
+@dataclass(frozen=True)
+class PosePlan:
+    q_deg: FloatArray  # (N, 5) in measuring order
+    cube: Cube | None
+    sequence: Sequence
+    identifiability: Identifiability
+
+
+def candidate_names(plan: Plan) -> list[str]:
+    chosen = plan["calibration"]["parameters"]
+    if chosen == "paper":
+        return list(PAPER_PARAMETERS)
+    if chosen == "all":
+        return list(PARAMETER_NAMES)
+    return list(chosen)
+
+
+def motion_of(plan: Plan) -> Motion:
+    m = plan["motion"]
+    return Motion(np.array(m["velocity_deg_s"]), np.array(m["acceleration_deg_s2"]))
+
+
+def _stacked_jacobian(q: FloatArray, names: list[str]) -> FloatArray:
+    columns = [EXTENDED_NAMES.index(n) for n in names]
+    jac: FloatArray = linearise_extended(q, extend(NOMINAL))[1][:, :, columns]
+    return jac
+
+
+def plan_poses(plan: Plan) -> PosePlan:
+    """Generate (or load), choose and order the plan's poses."""
+    p = plan["poses"]
+    limits = WorkspaceLimits(
+        floor_clearance_mm=p["floor_clearance_mm"], joint_margin_deg=p["joint_margin_deg"]
+    )
+    cube: Cube | None = None
+    if p["generator"] == "list":
+        q = read_joint_angles(Path(p["file"]))
+    else:
+        cube = largest_cube(limits)
+        if p["generator"] == "iso9283-cube":
+            q = cube_poses(p["count"], p["seed"], limits, cube).q_deg
+        else:
+            candidates = cube_poses(p["candidates"], p["seed"], limits, cube).q_deg
+            names = candidate_names(plan)
+            kept = analyse(
+                _stacked_jacobian(candidates, names).reshape(-1, len(names)), names, len(candidates)
+            )
+            jac = _stacked_jacobian(candidates, kept.identified)
+            q = candidates[detmax(jac, p["count"], np.random.default_rng(p["seed"]))]
+    try:
+        sequence = sequence_poses(q, motion_of(plan), p["min_joint_change_deg"])
+    except SequencingError as exc:
+        raise InputError(f"poses: {exc}") from None
+    ordered = q[sequence.order]
+    names = candidate_names(plan)
+    identifiability = analyse(
+        _stacked_jacobian(ordered, names).reshape(-1, len(names)), names, len(ordered)
+    )
+    return PosePlan(ordered, cube, sequence, identifiability)
+
+
+def describe(poses: PosePlan) -> str:
+    """What ``katanad poses`` prints."""
+    obs = poses.identifiability.observability()
+    lines = [f"poses: {len(poses.q_deg)}"]
+    if poses.cube is not None:
+        c = poses.cube
+        lines.append(
+            f"cube: side {c.side:.0f} mm, corner {np.round(c.corner, 1).tolist()} mm (nominal base frame)"
+        )
+    s = poses.sequence
+    lines.append(
+        f"estimated motion time: {s.total_s:.0f} s ordered vs {s.unordered_s:.0f} s as generated "
+        f"({s.unordered_violations} steps there left a joint still)"
+    )
+    steps = np.abs(np.diff(poses.q_deg, axis=0))
+    if len(steps):
+        lines.append(f"smallest joint change between consecutive poses: {steps.min():.2f} deg")
+    lines.append(
+        f"observability: rank {obs['rank']}, condition {obs['condition']:.1f}, O1 {obs['O1']:.4g}, "
+        f"held: {', '.join(poses.identifiability.fixed) or 'none'}"
+    )
+    tool = forward_kinematics(poses.q_deg).position
+    lines.append(f"tool z range: {tool[:, 2].min():.0f} .. {tool[:, 2].max():.0f} mm")
+    return "\n".join(lines)

@@ -1,0 +1,140 @@
+"""Plan validation, the generated key reference, and `katanad poses`."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from katanad.campaign.poses import plan_poses
+from katanad.errors import InputError
+from katanad.interchange.csv import read_joint_angles
+from katanad.plan import SCHEMA, load_plan, reference, validate
+
+ROOT = Path(__file__).resolve().parents[1]
+PLANS = ROOT / "config" / "plans"
+
+
+def test_shipped_plans_are_valid() -> None:
+    demo = load_plan(PLANS / "demo.yaml")
+    assert demo.robot == "katana-emu"
+    assert demo["bus"]["kind"] == "emulator"
+    assert Path(demo["bus"]["truth"]).is_file()  # resolved from the plan's folder
+    lab = load_plan(PLANS / "lab-katana450.yaml")
+    assert lab["bus"]["interface"] == "socketcan"
+    assert lab["zenoh"]["multicast_scouting"] is False
+
+
+def test_defaults_fill_every_key() -> None:
+    plan = validate({})
+    for section, keys in SCHEMA.items():
+        assert set(plan[section]) == {k.name for k in keys}
+    assert plan["poses"]["count"] == 118
+
+
+def test_key_reference_is_up_to_date() -> None:
+    assert reference() in (PLANS / "README.md").read_text(encoding="utf-8")
+
+
+@pytest.mark.parametrize(
+    ("doc", "message"),
+    [
+        ({"poses": {"count": "abc"}}, 'poses.count: expected an integer >= 20, got "abc"'),
+        ({"poses": {"count": 5}}, "poses.count: expected an integer >= 20, got 5"),
+        ({"poses": {"cout": 118}}, "poses.cout: unknown key"),
+        ({"posse": {}}, "posse: unknown key"),
+        ({"bus": {"kind": "ethercat"}}, 'bus.kind: expected one of emulator, can, got "ethercat"'),
+        (
+            {"motion": {"velocity_deg_s": [10, 10, 10]}},
+            "motion.velocity_deg_s: expected a number > 0 or a list of 5",
+        ),
+        (
+            {"tracker": {"markers_mm": [[0, 0, 0], [1, 0, 0]]}},
+            "tracker.markers_mm: expected a list of 3 points",
+        ),
+        (
+            {"calibration": {"parameters": ["theta2", "thetta3"]}},
+            "calibration.parameters: expected paper, all, or a list",
+        ),
+        (
+            {"sampling": {"frames": 5, "min_frames": 10}},
+            "sampling.min_frames: expected at most sampling.frames (5), got 10",
+        ),
+        (
+            {"poses": {"generator": "list"}},
+            "poses.file: expected a CSV path when poses.generator is list",
+        ),
+        (
+            {"bus": {"kind": "can", "interface": "udp_multicast"}},
+            "bus.interface: udp_multicast leaves this machine",
+        ),
+        (
+            {"zenoh": {"listen": "tcp/127.0.0.1:7447"}},
+            "zenoh.listen: expected a list of zenoh endpoints",
+        ),
+        (
+            {"write_back": {"mode": True}},
+            "write_back.mode: expected one of off, dry-run, apply, got true",
+        ),
+        ([1, 2], "expected a mapping of sections"),
+    ],
+)
+def test_bad_plans_name_the_key_and_the_expectation(doc: object, message: str) -> None:
+    with pytest.raises(InputError) as caught:
+        validate(doc, "plan.yaml")
+    assert message in str(caught.value)
+    assert str(caught.value).startswith("plan.yaml: ")
+
+
+def test_poses_command_prints_the_plan_and_writes_csv(tmp_path: Path) -> None:
+    csv = tmp_path / "poses.csv"
+    done = subprocess.run(
+        [sys.executable, "-m", "katanad", "poses", str(PLANS / "demo.yaml"), "--csv", str(csv)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "poses: 118" in done.stdout and "cube: side" in done.stdout
+    q = read_joint_angles(csv)
+    assert q.shape == (118, 5)
+    assert np.all(np.abs(np.diff(q, axis=0)) >= 2.0)  # every step changes all five joints
+
+
+def test_poses_command_refuses_a_bad_plan(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({"poses": {"count": "abc"}}), encoding="utf-8")
+    done = subprocess.run(
+        [sys.executable, "-m", "katanad", "poses", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert done.returncode == 2
+    assert 'poses.count: expected an integer >= 20, got "abc"' in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_sequencing_beats_the_generated_order_and_changes_every_joint() -> None:
+    poses = plan_poses(validate({"poses": {"count": 60, "seed": 3}}))
+    steps = np.abs(np.diff(poses.q_deg, axis=0))
+    assert steps.min() >= 2.0
+    assert poses.sequence.total_s < poses.sequence.unordered_s
+    assert sorted(poses.sequence.order.tolist()) == list(range(60))
+
+
+def test_optimal_poses_are_better_conditioned_than_random_ones() -> None:
+    cube = plan_poses(validate({"poses": {"count": 40, "seed": 2}}))
+    optimal = plan_poses(
+        validate({"poses": {"generator": "optimal", "count": 40, "candidates": 300, "seed": 2}})
+    )
+    assert optimal.identifiability.condition < cube.identifiability.condition
+    assert (
+        optimal.identifiability.observability()["O1"] > cube.identifiability.observability()["O1"]
+    )
