@@ -1,0 +1,79 @@
+"""Zenoh: the session configuration and the campaign's publishers (DESIGN.md section 9).
+
+Keys: ``katana/<robot>/campaign/progress``, ``.../campaign/events``, ``.../calibration/result``,
+``.../state/joints``, ``.../tracker/pose``; payloads are JSON (schemas in ``protocols/schemas``).
+Multicast scouting is off unless a config turns it on, and a session only listens or connects
+where it is told. Sessions are closed by their owner in ``finally`` (``close()``), never from
+``atexit`` or inside a callback.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import zenoh
+
+from katanad.errors import FaultError
+
+
+def key(robot: str, suffix: str) -> str:
+    return f"katana/{robot}/{suffix}"
+
+
+def session_config(
+    mode: str = "peer",
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    multicast_scouting: bool = False,
+) -> zenoh.Config:
+    """A Zenoh config that goes only where it is told (no multicast unless asked)."""
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(mode))
+    config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    config.insert_json5("scouting/multicast/enabled", json.dumps(multicast_scouting))
+    return config
+
+
+def open_session(settings: Mapping[str, Any]) -> zenoh.Session:
+    """Open a session from a plan's or service's ``zenoh`` section."""
+    try:
+        return zenoh.open(
+            session_config(
+                settings["mode"],
+                settings["listen"],
+                settings["connect"],
+                settings["multicast_scouting"],
+            )
+        )
+    except zenoh.ZError as exc:
+        raise FaultError(f"zenoh: cannot open a session: {exc}") from None
+
+
+class CampaignTelemetry:
+    """Publishes a campaign's progress, events and result; a no-op when ``session`` is None."""
+
+    def __init__(self, session: zenoh.Session | None, robot: str) -> None:
+        self._session = session
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        if session is not None:
+            for suffix in (
+                "campaign/progress",
+                "campaign/events",
+                "calibration/result",
+                "state/joints",
+                "tracker/pose",
+            ):
+                self._publishers[suffix] = session.declare_publisher(key(robot, suffix))
+
+    def publish(self, suffix: str, payload: Mapping[str, Any]) -> None:
+        publisher = self._publishers.get(suffix)
+        if publisher is not None:
+            publisher.put(json.dumps(payload), encoding=zenoh.Encoding.APPLICATION_JSON)
+
+    def close(self) -> None:
+        for publisher in self._publishers.values():
+            publisher.undeclare()
+        self._publishers.clear()
