@@ -188,7 +188,7 @@ def test_bx_frames_match_the_documented_bytes(
         assert entry.translation == pytest.approx(expected.translation, abs=1e-4)
         assert entry.rms == 0.0078125
     else:
-        assert entry.quaternion is entry.translation is entry.rms is None
+        assert entry.quaternion is None and entry.translation is None and entry.rms is None
 
 
 def test_bx_header_fields() -> None:

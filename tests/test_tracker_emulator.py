@@ -6,7 +6,7 @@ import dataclasses
 import socket
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import pytest
@@ -20,7 +20,6 @@ from drivers.tracker.errors import (
     TrackerTimeoutError,
 )
 from drivers.tracker.marker_client import MarkerStreamClient
-from drivers.tracker.measurement import FrameSource
 from drivers.tracker.ndi import (
     BX_MAGIC,
     HANDLE_VALID,
@@ -52,12 +51,15 @@ def arm() -> KinematicPoseSource:
     return KinematicPoseSource(TRUTH, np.array([10.0, 40.0, -30.0, 20.0, 15.0]))
 
 
-def ndi(emulator: TrackerEmulator, **kwargs: float) -> NdiClient:
-    return NdiClient("127.0.0.1", emulator.port, timeout_s=1.0, reconnect_timeout_s=2.0, **kwargs)
+def ndi(emulator: TrackerEmulator) -> NdiClient:
+    return NdiClient("127.0.0.1", emulator.port, timeout_s=1.0, reconnect_timeout_s=2.0)
 
 
 def markers(emulator: TrackerEmulator) -> MarkerStreamClient:
     return MarkerStreamClient("127.0.0.1", emulator.port, timeout_s=1.0, reconnect_timeout_s=2.0)
+
+
+ClientFactory = Callable[[TrackerEmulator], NdiClient | MarkerStreamClient]
 
 
 def clients(emulator: TrackerEmulator) -> list[NdiClient | MarkerStreamClient]:
@@ -120,7 +122,7 @@ def test_ndi_setup_sequence_and_its_errors(arm: KinematicPoseSource) -> None:
 
 @pytest.mark.parametrize("make_client", [ndi, markers], ids=["ndi", "jsonl"])
 def test_moving_the_arm_moves_the_reported_tool_to_the_truth_pose(
-    arm: KinematicPoseSource, make_client: type
+    arm: KinematicPoseSource, make_client: ClientFactory
 ) -> None:
     configurations = np.array(
         [[0, 0, 0, 0, 0], [30, 60, -40, 30, -90], [-120, 10, 80, -100, 150], [90, 95, -120, 0, 0]],
@@ -185,7 +187,7 @@ def test_a_hidden_marker_makes_every_frame_invalid(arm: KinematicPoseSource) -> 
 
 @pytest.mark.parametrize("make_client", [ndi, markers], ids=["ndi", "jsonl"])
 def test_random_occlusion_is_rejected_frame_by_frame(
-    arm: KinematicPoseSource, make_client: type
+    arm: KinematicPoseSource, make_client: ClientFactory
 ) -> None:
     config = dataclasses.replace(FAST, occlusion_probability=0.1)  # 27 % of frames lose one
     criteria = SamplingCriteria(frames=150, min_good_fraction=0.5)
@@ -206,8 +208,24 @@ def test_dropped_frames_leave_gaps_in_the_frame_numbers(arm: KinematicPoseSource
 
 
 @pytest.mark.parametrize("make_client", [ndi, markers], ids=["ndi", "jsonl"])
+def test_a_tracker_that_drops_every_frame_gives_a_pose_with_too_few_frames(
+    arm: KinematicPoseSource, make_client: ClientFactory
+) -> None:
+    config = dataclasses.replace(FAST, drop_probability=1.0)
+    criteria = SamplingCriteria(frames=20, timeout_s=0.3)
+    with (
+        TrackerEmulator(arm, config) as emulator,
+        make_client(emulator) as client,
+        pytest.raises(InsufficientFramesError, match="only 0 good") as caught,
+    ):
+        sample_pose(client, PAPER_BASE, criteria)
+    # BX still answers (tool missing, frame 0: nothing delivered yet); the stream sends nothing.
+    assert caught.value.invalid == (1 if make_client is ndi else 0)
+
+
+@pytest.mark.parametrize("make_client", [ndi, markers], ids=["ndi", "jsonl"])
 def test_client_reconnects_when_the_tracker_cuts_the_connection_mid_stream(
-    arm: KinematicPoseSource, make_client: type
+    arm: KinematicPoseSource, make_client: ClientFactory
 ) -> None:
     config = dataclasses.replace(FAST, disconnect_after_frames=15)
     with TrackerEmulator(arm, config) as emulator, make_client(emulator) as client:
@@ -221,7 +239,7 @@ def test_client_reconnects_when_the_tracker_cuts_the_connection_mid_stream(
 
 @pytest.mark.parametrize("make_client", [ndi, markers], ids=["ndi", "jsonl"])
 def test_disconnect_switch_cuts_open_connections(
-    arm: KinematicPoseSource, make_client: type
+    arm: KinematicPoseSource, make_client: ClientFactory
 ) -> None:
     with TrackerEmulator(arm, FAST) as emulator, make_client(emulator) as client:
         assert client.next_frame(1.0).valid
@@ -273,19 +291,17 @@ def test_a_dead_socket_times_out_instead_of_hanging() -> None:
 def test_stop_closes_every_connection_and_thread(arm: KinematicPoseSource) -> None:
     emulator = TrackerEmulator(arm, FAST)
     emulator.start()
-    open_clients: list[FrameSource] = []
-    for client in [*clients(emulator), *clients(emulator)]:
+    open_clients = [*clients(emulator), *clients(emulator)]
+    for client in open_clients:
         client.open()
         client.next_frame(1.0)
-        open_clients.append(client)
     assert emulator.connections_accepted == 4
     emulator.stop()
     assert not [t for t in threading.enumerate() if t.name.startswith("tracker-emulator")]
     with pytest.raises(RuntimeError, match="not started"):
         _ = emulator.port
     for client in open_clients:
-        assert isinstance(client, NdiClient | MarkerStreamClient)
-        client.close()
+        client.close()  # the link is gone: TSTOP fails quietly, the socket closes
 
 
 def test_reconfiguring_a_running_emulator(arm: KinematicPoseSource) -> None:

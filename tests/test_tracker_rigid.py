@@ -28,7 +28,9 @@ from katanad.kinematics.forward import forward_kinematics
 
 def place(rotations: np.ndarray, translations: np.ndarray, geometry: MarkerGeometry) -> np.ndarray:
     """Markers (N, M, 3) of a tool at the given poses."""
-    return np.einsum("nij,mj->nmi", rotations, geometry.points) + translations[:, None, :]
+    placed: np.ndarray = np.einsum("nij,mj->nmi", rotations, geometry.points)
+    placed += translations[:, None, :]
+    return placed
 
 
 def test_default_geometry_is_three_markers_about_50_mm_apart_centred_on_the_tool_point() -> None:

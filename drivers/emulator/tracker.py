@@ -272,10 +272,10 @@ class TrackerEmulator:
             self._cache = (k, made)
             return made
 
-    def _latest_frame(self) -> tuple[int, MarkerFrame | None]:
-        k = self._current_frame_number()
-        made = self.frame(k)
-        return k, made if made is not None else self._last_delivered
+    def _latest_frame(self) -> MarkerFrame | None:
+        """What BX reports: the current frame, or the last delivered one if it was dropped."""
+        made = self.frame(self._current_frame_number())
+        return made if made is not None else self._last_delivered
 
     # --- serving ---
 
@@ -398,11 +398,11 @@ class TrackerEmulator:
         cfg = self._config
         if state.port_status & PORT_ENABLED == 0:
             return BxReply((BxHandle(state.handle, HANDLE_DISABLED),), 0)
-        k, made = self._latest_frame()
-        missing = BxHandle(state.handle, HANDLE_MISSING, port_status=state.port_status, frame=k)
+        made = self._latest_frame()
+        frame = made.frame if made is not None else 0  # 0: no frame delivered yet
+        missing = BxHandle(state.handle, HANDLE_MISSING, port_status=state.port_status, frame=frame)
         if made is None:
             return BxReply((missing,), 0)
-        missing = dataclasses.replace(missing, frame=made.frame)
         try:
             rotation, position, rms = fit_tool_pose(made.markers, cfg.geometry, cfg.max_fit_rms_mm)
         except RigidFitError:
