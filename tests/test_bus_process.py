@@ -36,12 +36,16 @@ def _katanad(*args: str) -> subprocess.Popen[str]:
 @contextmanager
 def emulator_process(state: Path) -> Iterator[int]:
     """Run ``katanad emulate`` on a free port; yield the port; SIGTERM must end it cleanly."""
-    proc = _katanad("emulate", "--can-port", "0", "--speed", "0", "--state", str(state))
+    proc = _katanad(
+        "emulate", "--can-port", "0", "--tracker-port", "0", "--speed", "0", "--state", str(state)
+    )
     try:
         assert proc.stdout is not None
         ready = proc.stdout.readline()
         assert "ready" in ready, proc.stderr.read() if proc.stderr else ready
-        port = int(ready.split("127.0.0.1:")[1].split("/")[0])
+        port = int(ready.split("socketcand://127.0.0.1:")[1].split("/")[0])
+        tracker_port = int(ready.split("tracker=127.0.0.1:")[1].split()[0])
+        socket.create_connection(("127.0.0.1", tracker_port), timeout=2).close()
         yield port
     finally:
         proc.send_signal(signal.SIGTERM)
@@ -86,7 +90,7 @@ def test_bad_arguments_are_one_line_errors(args: list[str], code: int, message: 
 
 def test_busy_port_is_a_fault() -> None:
     with socket.create_server(("127.0.0.1", 0)) as busy:
-        proc = _katanad("emulate", "--can-port", str(busy.getsockname()[1]))
+        proc = _katanad("emulate", "--can-port", str(busy.getsockname()[1]), "--tracker-port", "0")
         _, err = proc.communicate(timeout=20)
     assert proc.returncode == 1
     assert "cannot listen on 127.0.0.1" in err

@@ -318,9 +318,9 @@ class _Drive:
     def statusword(self) -> int:
         pos, vel = self._evaluate()
         bits = {
-            "switch_on_disabled": Status.SWITCH_ON_DISABLED,
-            "ready": 0x21,
-            "switched_on": 0x23,
+            "switch_on_disabled": co.SWITCH_ON_DISABLED_STATE,
+            "ready": co.READY_TO_SWITCH_ON_STATE,
+            "switched_on": co.SWITCHED_ON_STATE,
             "enabled": co.OPERATION_ENABLED_STATE,
             "quick_stop": co.QUICK_STOP_ACTIVE_STATE,
             "fault": co.FAULT_STATE,

@@ -41,9 +41,8 @@ MODE_PROFILE_POSITION = 1
 MODE_HOMING = 6
 HOMING_MECHANICAL_STOP = -1  # vendor method: KNI's calibration against the mechanical stop
 
-#: EMCY error codes (CiA 402 / CiA 301).
+#: EMCY error code of a following error (CiA 402).
 EMCY_FOLLOWING_ERROR = 0x8611
-EMCY_HOMING_FAILED = 0xFF01
 
 
 class Control(IntEnum):
@@ -75,8 +74,10 @@ class Status(IntEnum):
     FOLLOWING_ERROR = 1 << 13  # in homing mode: homing error
 
 
-#: The statusword state bits (CiA 402 table 30) of each drive state, and the mask that selects them.
-STATE_MASK = 0x006F
+#: The statusword state bits (CiA 402) of the drive states.
+SWITCH_ON_DISABLED_STATE = 0x0040
+READY_TO_SWITCH_ON_STATE = 0x0021
+SWITCHED_ON_STATE = 0x0023
 OPERATION_ENABLED_STATE = 0x0027
 QUICK_STOP_ACTIVE_STATE = 0x0007
 FAULT_STATE = 0x0008

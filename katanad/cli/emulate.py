@@ -1,4 +1,5 @@
-"""``katanad emulate``: the arm emulator as its own process, its bus served over socketcand.
+"""``katanad emulate``: the arm and tracker emulators as their own process, the arm's bus served
+over socketcand, the tracker on its own loopback port.
 
 Prints one ``ready`` line (with the actual port, so ``--can-port 0`` is usable by scripts) and
 runs until SIGINT or SIGTERM, then powers the emulated arm off cleanly.
@@ -10,12 +11,14 @@ import argparse
 import os
 import signal
 import threading
+from contextlib import ExitStack
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
 from drivers.emulator.arm import ArmEmulator
 from drivers.emulator.socketcand import SocketcandServer
+from drivers.emulator.tracker import TrackerEmulator
 from drivers.emulator.truth import Truth, load_truth
 from katanad.errors import EXIT_OK, FaultError, InputError
 from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
@@ -31,7 +34,7 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--truth", type=Path, help="truth YAML (default: the paper's Table 2 arm)")
     p.add_argument("--can-port", type=int, default=DEFAULT_CAN_PORT, help="0 picks a free port")
-    p.add_argument("--tracker-port", type=int, default=DEFAULT_TRACKER_PORT)
+    p.add_argument("--tracker-port", type=int, default=DEFAULT_TRACKER_PORT, help="0 = free port")
     p.add_argument("--speed", type=float, default=1.0, help="emulated time factor; 0 = instant")
     p.add_argument("--state", type=Path, help="directory of the arm's non-volatile memory")
     p.set_defaults(handler=run)
@@ -46,8 +49,9 @@ def _truth(path: Path | None) -> Truth:
 def run(args: argparse.Namespace) -> int:
     if args.speed < 0:
         raise InputError(f"--speed must be >= 0, got {args.speed}")
-    if not 0 <= args.can_port <= 65535:
-        raise InputError(f"--can-port must be 0..65535, got {args.can_port}")
+    for option, port in (("--can-port", args.can_port), ("--tracker-port", args.tracker_port)):
+        if not 0 <= port <= 65535:
+            raise InputError(f"{option} must be 0..65535, got {port}")
     truth = _truth(args.truth)
     stop = threading.Event()
 
@@ -57,20 +61,24 @@ def run(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)
     channel = f"katanad-emulate-{os.getpid()}"
-    with ArmEmulator(channel, truth, speed=args.speed, state_dir=args.state):
+    with ExitStack() as stack:
+        arm = stack.enter_context(
+            ArmEmulator(channel, truth, speed=args.speed, state_dir=args.state)
+        )
         try:
-            server = SocketcandServer(channel, port=args.can_port)
+            server = stack.enter_context(SocketcandServer(channel, port=args.can_port))
         except OSError as exc:
             raise FaultError(f"cannot listen on 127.0.0.1:{args.can_port}: {exc}") from exc
-        with server:
-            # The tracker emulator's server will be started here, on args.tracker_port, fed by the
-            # ArmEmulator's true_tool_pose(); until then --tracker-port only reserves the option.
-            print(
-                f"katanad emulate: ready can=socketcand://127.0.0.1:{server.port}/can0 "
-                f"truth={truth.name} speed={args.speed:g} "
-                f"state={args.state if args.state else '(RAM only)'}",
-                flush=True,
-            )
-            while not stop.wait(0.2):
-                pass
+        try:  # the tracker sees the arm's true tool pose, which never goes over the bus
+            tracker = stack.enter_context(TrackerEmulator(arm, port=args.tracker_port))
+        except OSError as exc:
+            raise FaultError(f"cannot listen on 127.0.0.1:{args.tracker_port}: {exc}") from exc
+        print(
+            f"katanad emulate: ready can=socketcand://127.0.0.1:{server.port}/can0 "
+            f"tracker=127.0.0.1:{tracker.port} truth={truth.name} speed={args.speed:g} "
+            f"state={args.state if args.state else '(RAM only)'}",
+            flush=True,
+        )
+        while not stop.wait(0.2):
+            pass
     return EXIT_OK
