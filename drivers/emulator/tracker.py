@@ -17,7 +17,6 @@ import dataclasses
 import socket
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Protocol, Self
@@ -164,7 +163,8 @@ class TrackerEmulator:
         self._listener: socket.socket | None = None
         self._stop = threading.Event()
         self._lock = threading.Lock()
-        self._threads: list[threading.Thread] = []
+        self._accept_thread: threading.Thread | None = None
+        self._threads: list[threading.Thread] = []  # one per connection
         self._sessions: set[_Session] = set()
         self._cache: tuple[int, MarkerFrame | None] | None = None
         self._last_delivered: MarkerFrame | None = None
@@ -190,20 +190,29 @@ class TrackerEmulator:
         self._listener = socket.create_server((LOOPBACK, self._requested_port))
         self._listener.settimeout(_POLL_S)
         self._restart_clock(0)
-        self._spawn(self._accept_loop, "tracker-emulator-accept")
+        self._accept_thread = threading.Thread(
+            target=self._accept_loop,
+            args=(self._listener,),
+            name="tracker-emulator-accept",
+            daemon=True,
+        )
+        self._accept_thread.start()
 
     def stop(self) -> None:
         """Close every connection and the port, and join all threads."""
         self._stop.set()
+        if self._accept_thread is not None:  # first, so no connection arrives after the cut
+            self._accept_thread.join(timeout=5.0)
         self.disconnect_clients()
-        for thread in list(self._threads):
+        for thread in self._threads:
             thread.join(timeout=5.0)
-        self._threads = [t for t in self._threads if t.is_alive()]
+        left = [t for t in (self._accept_thread, *self._threads) if t is not None and t.is_alive()]
+        self._accept_thread, self._threads = None, []
         if self._listener is not None:
             self._listener.close()
             self._listener = None
-        if self._threads:
-            raise RuntimeError(f"tracker emulator threads did not stop: {self._threads}")
+        if left:
+            raise RuntimeError(f"tracker emulator threads did not stop: {left}")
 
     def __enter__(self) -> Self:
         self.start()
@@ -279,16 +288,10 @@ class TrackerEmulator:
 
     # --- serving ---
 
-    def _spawn(self, target: Callable[..., None], name: str, *args: object) -> None:
-        thread = threading.Thread(target=target, args=args, name=name, daemon=True)
-        self._threads.append(thread)
-        thread.start()
-
-    def _accept_loop(self) -> None:
-        assert self._listener is not None
+    def _accept_loop(self, listener: socket.socket) -> None:
         while not self._stop.is_set():
             try:
-                sock, _ = self._listener.accept()
+                sock, _ = listener.accept()
             except TimeoutError:
                 continue
             except OSError:
@@ -299,8 +302,14 @@ class TrackerEmulator:
                 self._sessions.add(session)
                 self.connections_accepted += 1
                 self._threads = [t for t in self._threads if t.is_alive()]
-            name = f"tracker-emulator-session-{self.connections_accepted}"
-            self._spawn(self._serve, name, session)
+            thread = threading.Thread(
+                target=self._serve,
+                args=(session,),
+                name=f"tracker-emulator-session-{self.connections_accepted}",
+                daemon=True,
+            )
+            self._threads.append(thread)
+            thread.start()
 
     def _serve(self, session: _Session) -> None:
         buffer = bytearray()
