@@ -164,7 +164,7 @@ class ReconnectingClient:
         retry_interval_s: float = 0.05,
     ) -> None:
         if timeout_s <= 0 or reconnect_timeout_s < 0:
-            raise ValueError("tracker timeouts must be positive")
+            raise ValueError("need timeout_s > 0 and reconnect_timeout_s >= 0")
         self._conn = Connection(host, port)
         self.timeout_s = timeout_s
         self.reconnect_timeout_s = reconnect_timeout_s
