@@ -196,3 +196,8 @@ def test_emcy_is_reported_with_its_node_and_code(rig: Rig, arm: KatanaArm) -> No
             time.sleep(0.01)
     assert (info.value.node, info.value.code) == (2, 0x4310)
     arm.check()  # reported once
+
+
+def test_slow_nodes_still_answer(rig: Rig, arm: KatanaArm) -> None:
+    rig.emulator.delay_frames(0.01)  # every frame from the arm 10 ms late
+    np.testing.assert_allclose(arm.move_to(TARGET).q_deg, TARGET, atol=0.02)

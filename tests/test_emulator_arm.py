@@ -140,3 +140,17 @@ def test_emulator_close_leaves_no_thread(tmp_path: Path) -> None:
     before = set(threading.enumerate())
     ArmEmulator(f"katanad-test-threads-{tmp_path.name}", speed=0).close()
     assert set(threading.enumerate()) == before
+
+
+def test_drive_clips_a_target_beyond_its_software_limits(rig: Rig) -> None:
+    rig.connect()  # homed, enabled, operational
+    network, node = _remote(rig.channel, 2)
+    try:
+        upper = node.sdo[co.SOFTWARE_LIMITS][2].raw
+        node.sdo[co.TARGET_POSITION].raw = upper + 5000
+        node.sdo[co.CONTROLWORD].raw = 0x3F  # enable + new set-point + change immediately
+        status = node.sdo[co.STATUSWORD].raw
+        assert status & (1 << 11)  # internal limit active
+        assert abs(node.sdo[co.POSITION_ACTUAL].raw - upper) <= 2
+    finally:
+        network.disconnect()
