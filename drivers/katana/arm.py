@@ -71,6 +71,23 @@ class BusConfig:
     bitrate: int = 1_000_000
     options: Mapping[str, Any] = field(default_factory=dict)
 
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any], where: str = "bus") -> BusConfig:
+        """From a config section ``{interface, channel, bitrate, ...}``: keys other than the
+        first three are python-can options (``host``, ``port``, ...)."""
+        known = {"interface", "channel", "bitrate"}
+        missing = sorted({"interface", "channel"} - set(values))
+        if missing:
+            raise InputError(f"{where}: missing key(s) {', '.join(missing)}")
+        try:
+            bitrate = int(values.get("bitrate", 1_000_000))
+        except (TypeError, ValueError) as exc:
+            raise InputError(
+                f"{where}.bitrate: expected an integer, got {values['bitrate']!r}"
+            ) from exc
+        options = {k: v for k, v in values.items() if k not in known}
+        return cls(str(values["interface"]), str(values["channel"]), bitrate, options)
+
 
 @dataclass(frozen=True)
 class ArmSettings:
@@ -339,12 +356,15 @@ class KatanaArm:
         the five trapezoidal profiles have one shape and one duration.
         """
         q = self.check_limits(q_deg)
+        speed = self.settings.velocity_deg_s if velocity_deg_s is None else velocity_deg_s
+        if not speed > 0:
+            raise InputError(f"velocity must be > 0 deg/s, got {speed}")
         self.check()
         self._require_homed()
         start = self._sample()
         travel = np.abs(q - start.q_deg)
         share = travel / travel.max() if travel.max() > 0 else np.ones(N_JOINTS)
-        velocity = (velocity_deg_s or self.settings.velocity_deg_s) * share
+        velocity = speed * share
         accel = self.settings.acceleration_deg_s2 * share
         cpd = np.abs(COUNTS_PER_DEG)
         for joint in JOINT_NODES:
