@@ -154,3 +154,9 @@ def test_drive_clips_a_target_beyond_its_software_limits(rig: Rig) -> None:
         assert abs(node.sdo[co.POSITION_ACTUAL].raw - upper) <= 2
     finally:
         network.disconnect()
+
+
+def test_corrupt_memory_file_is_named(tmp_path: Path) -> None:
+    (tmp_path / "katana-nvm.json").write_text("{not json")
+    with pytest.raises(InputError, match=r"katana-nvm\.json"):
+        ArmEmulator(f"katanad-test-corrupt-{tmp_path.name}", state_dir=tmp_path)

@@ -43,6 +43,7 @@ from drivers.katana.encoding import (
     link_records,
     model_to_counts_exact,
 )
+from katanad.errors import InputError
 from katanad.kinematics.forward import DEG, forward_kinematics, linearise
 from katanad.kinematics.model import INDEX, NOMINAL, FloatArray
 from protocols.katana450 import eds_for_node
@@ -143,7 +144,12 @@ class NonVolatileMemory:
         self.path = None if state_dir is None else Path(state_dir) / "katana-nvm.json"
         self._data: dict[str, dict[str, float | int]] = {}
         if self.path is not None and self.path.exists():
-            self._data = json.loads(self.path.read_text())
+            try:
+                self._data = json.loads(self.path.read_text())
+            except (OSError, ValueError) as exc:
+                raise InputError(f"{self.path}: unreadable non-volatile memory: {exc}") from exc
+            if not isinstance(self._data, dict):
+                raise InputError(f"{self.path}: non-volatile memory must be a JSON object")
 
     def load(self, node_id: int) -> dict[str, float | int]:
         return dict(self._data.get(str(node_id), {}))
