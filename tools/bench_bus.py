@@ -4,7 +4,9 @@ For each transport (python-can ``virtual`` in-process, and the loopback socketca
 measures, after a warm-up, the median and spread of:
 - position read: one SYNC and the five joints' TPDOs (``KatanaArm.read_positions``);
 - parameter write: one confirmed SDO download of a REAL32 link parameter (0x2100:02, node 3);
-- model write: ``KatanaArm.write_model`` (6 nodes x 7 downloads, read-back, 0x1010 store).
+- model write: ``KatanaArm.write_model`` (6 nodes x 7 downloads, read-back, 0x1010 store);
+- move: ``KatanaArm.move_to`` between two poses with the emulator at speed 0 (bus overhead only,
+  the cost per pose of a campaign on an instant arm).
 
     python tools/bench_bus.py [--repeat N]
 """
@@ -23,6 +25,7 @@ from pathlib import Path
 
 import can
 import canopen
+import numpy as np
 
 from drivers.emulator.arm import ArmEmulator
 from drivers.emulator.socketcand import SocketcandServer
@@ -78,8 +81,15 @@ def _bench(bus: BusConfig, repeat: int) -> list[tuple[str, tuple[float, float, f
         def write_one() -> None:
             a2.raw = 190.0
 
+        poses = iter(
+            np.resize(
+                [[10.0, 20.0, 30.0, -40.0, 50.0], [-10.0, 40.0, -30.0, 40.0, -50.0]],
+                (2 * repeat + 2, 5),
+            )
+        )
         return [
             ("position read", _median_ms(arm.read_positions, repeat)),
+            ("move", _median_ms(lambda: arm.move_to(next(poses)), repeat)),
             ("parameter write", _median_ms(write_one, repeat)),
             ("model write", _median_ms(lambda: arm.write_model(NOMINAL, 1), max(repeat // 10, 5))),
         ]

@@ -24,6 +24,9 @@ log = logging.getLogger(__name__)
 #: client's handshake read and fail it.
 _HANDSHAKE_GRACE_S = 0.1
 _POLL_S = 0.05
+#: Linux's TCP_QUICKACK (re-armed after every read). python-can's client leaves Nagle on unless
+#: ``tcp_tune``; with delayed ACKs here, a burst of small frames would stall ~40 ms per burst.
+_QUICKACK: int | None = getattr(socket, "TCP_QUICKACK", None)
 
 
 def format_frame(msg: can.Message) -> str:
@@ -65,6 +68,8 @@ class _Connection:
             chunk = self.conn.recv(4096)
             if not chunk:
                 return None
+            if _QUICKACK is not None:  # ack now: a Nagle-ing client is waiting for it to send on
+                self.conn.setsockopt(socket.IPPROTO_TCP, _QUICKACK, 1)
             self._buffer += chunk.decode("ascii", errors="replace")
         end = self._buffer.index(">")
         start = self._buffer.find("<")
