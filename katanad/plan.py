@@ -142,10 +142,10 @@ def per_joint(minimum: float) -> tuple[Checker, str]:
 
 
 def markers() -> tuple[Checker, str]:
-    expected = "a list of 3 points [x, y, z] in mm"
+    expected = "a list of 3 or more points [x, y, z] in mm"
 
     def check(v: Any) -> list[list[float]]:
-        if not isinstance(v, list) or len(v) != 3:
+        if not isinstance(v, list) or len(v) < 3:
             raise _Unexpected(expected)
         return [vector(3)[0](p) for p in v]
 
@@ -233,8 +233,8 @@ SCHEMA: dict[str, list[Key]] = {
         key(
             "markers_mm",
             markers(),
-            [[0.0, 0.0, 0.0], [50.0, 0.0, 0.0], [0.0, 40.0, 0.0]],
-            "the three markers in the tool frame (jsonl)",
+            None,
+            "markers in the tool frame (jsonl); null: the tracker driver's 30 mm circle",
         ),
         key(
             "base_translation_mm",
@@ -343,6 +343,12 @@ class Plan(dict[str, dict[str, Any]]):
     def robot(self) -> str:
         return str(self[""]["robot"])
 
+    def document(self) -> dict[str, Any]:
+        """The plan as a YAML-ready mapping (top-level keys unnested), valid input again."""
+        doc: dict[str, Any] = dict(self[""])
+        doc.update({section: dict(values) for section, values in self.items() if section})
+        return doc
+
 
 def validate(doc: Any, where: str = "plan") -> Plan:
     """Check a loaded YAML document against ``SCHEMA``; every key gets a value."""
@@ -421,7 +427,7 @@ def load_plan(path: Path) -> Plan:
     plan = validate(doc, str(path))
     for section, name in (("bus", "truth"), ("poses", "file")):
         if plan[section][name]:
-            plan[section][name] = str(path.parent / plan[section][name])
+            plan[section][name] = str((path.parent / plan[section][name]).resolve())
     return plan
 
 

@@ -54,7 +54,7 @@ def test_key_reference_is_up_to_date() -> None:
         ),
         (
             {"tracker": {"markers_mm": [[0, 0, 0], [1, 0, 0]]}},
-            "tracker.markers_mm: expected a list of 3 points",
+            "tracker.markers_mm: expected a list of 3 or more points",
         ),
         (
             {"calibration": {"parameters": ["theta2", "thetta3"]}},

@@ -6,6 +6,8 @@ bus:
   speed: 0
 tracker:
   protocol: ndi
+motion:
+  settle_s: 0          # the emulator at speed 0 is settled at once
 poses:
   generator: iso9283-cube
   count: 118

@@ -28,6 +28,7 @@ TOPICS: Mapping[str, str] = {
     "/campaign/events": "katanad.CampaignEvent",
     "/arm/parameters": "katanad.ArmParameters",
     "/calibration/result": "katanad.CalibrationResult",
+    "/campaign/verification": "katanad.VerificationPose",
     "/tf": "foxglove.FrameTransform",
 }
 

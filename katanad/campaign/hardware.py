@@ -1,0 +1,115 @@
+"""The arm and the tracker a campaign works with, connected from the plan.
+
+``bus.kind: can`` opens a python-can bus (any interface, socketcand included) with the Katana
+driver, and the tracker over TCP. ``bus.kind: emulator`` first starts the arm emulator on a
+private python-can virtual channel and the tracker emulator on a free loopback port, then
+connects to them through exactly the same driver and client code: the emulator stands in for
+the hardware, not for the driver.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
+from drivers.tracker import (
+    DEFAULT_GEOMETRY,
+    BaseTransform,
+    FrameSource,
+    MarkerGeometry,
+    MarkerStreamClient,
+    NdiClient,
+)
+from katanad.calibration.problem import rotation_vector_matrix
+from katanad.plan import Plan
+
+#: The tracker emulator's frame rate at ``speed: 0``: frames as fast as the client asks.
+_INSTANT_TRACKER_HZ = 5000.0
+_REAL_TRACKER_HZ = 100.0
+DEFAULT_TRUTH = Path(__file__).resolve().parents[2] / "config" / "emulator" / "paper-table2.yaml"
+
+
+@dataclass
+class Hardware:
+    arm: KatanaArm
+    tracker: FrameSource
+    base: BaseTransform
+    emulator: Any = None  # the in-process ArmEmulator, for tests' eyes only
+
+
+def base_transform(plan: Plan) -> BaseTransform:
+    t = plan["tracker"]
+    rotation, _ = rotation_vector_matrix(np.array(t["base_rotation_deg"]))
+    return BaseTransform(np.array(t["base_translation_mm"]), rotation)
+
+
+def marker_geometry(plan: Plan) -> MarkerGeometry:
+    markers = plan["tracker"]["markers_mm"]
+    return DEFAULT_GEOMETRY if markers is None else MarkerGeometry(np.array(markers))
+
+
+def arm_settings(plan: Plan) -> ArmSettings:
+    m, b = plan["motion"], plan["bus"]
+    return ArmSettings(
+        heartbeat_ms=b["heartbeat_ms"],
+        velocity_deg_s=float(min(m["velocity_deg_s"])),
+        acceleration_deg_s2=float(min(m["acceleration_deg_s2"])),
+        move_timeout_s=m["move_timeout_s"],
+    )
+
+
+def _tracker_client(plan: Plan, host: str, port: int) -> FrameSource:
+    t = plan["tracker"]
+    if t["protocol"] == "jsonl":
+        return MarkerStreamClient(
+            host, port, geometry=marker_geometry(plan), timeout_s=t["timeout_s"]
+        )
+    return NdiClient(host, port, timeout_s=t["timeout_s"])
+
+
+@contextlib.contextmanager
+def connect(plan: Plan) -> Iterator[Hardware]:
+    """Everything the campaign needs, closed again (threads joined) however the block ends."""
+    with contextlib.ExitStack() as stack:
+        bus, tracker = plan["bus"], plan["tracker"]
+        emulator = None
+        if bus["kind"] == "emulator":
+            from drivers.emulator.arm import ArmEmulator
+            from drivers.emulator.tracker import TrackerEmulator, TrackerEmulatorConfig
+            from drivers.emulator.truth import load_truth
+
+            channel = f"katanad-{uuid.uuid4().hex[:8]}"
+            truth = load_truth(bus["truth"] or DEFAULT_TRUTH)
+            emulator = stack.enter_context(ArmEmulator(channel, truth, speed=bus["speed"]))
+            rate = (
+                _INSTANT_TRACKER_HZ
+                if bus["speed"] == 0
+                else _REAL_TRACKER_HZ * max(1.0, bus["speed"])
+            )
+            emulated = TrackerEmulator(
+                emulator,
+                TrackerEmulatorConfig(
+                    rate_hz=rate, geometry=marker_geometry(plan), base=base_transform(plan)
+                ),
+            )
+            emulated.start()
+            stack.callback(emulated.stop)
+            config = BusConfig("virtual", channel, bus["bitrate"])
+            host, port = "127.0.0.1", emulated.port
+        else:
+            options = {}
+            if bus["interface"] == "socketcand":
+                options = {"host": bus["host"] or "127.0.0.1", "port": bus["port"]}
+            config = BusConfig(bus["interface"], bus["channel"], bus["bitrate"], options)
+            host, port = tracker["host"], tracker["port"]
+        arm = stack.enter_context(KatanaArm(config, arm_settings(plan)))
+        client = _tracker_client(plan, host, port)
+        stack.enter_context(client)  # type: ignore[arg-type]
+        yield Hardware(arm, client, base_transform(plan), emulator)

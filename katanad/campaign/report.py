@@ -1,0 +1,104 @@
+"""The campaign's report: ``report.md`` (the paper's tables plus identifiability and
+verification), ``result.json`` (the calibrate JSON plus campaign facts) and plots."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from katanad.calibration.influence import influence
+from katanad.calibration.problem import Measurements, extend, residuals
+from katanad.kinematics.model import FloatArray, parameters_to_mapping
+from katanad.plan import Plan
+from katanad.report import calibration_report
+
+if TYPE_CHECKING:
+    from katanad.campaign.runner import Outcome
+
+
+def write_report(
+    directory: Path,
+    plan: Plan,
+    outcome: Outcome,
+    data: Measurements,
+    split: tuple[str, ...],
+    before: FloatArray,
+) -> None:
+    result = outcome.result
+    assert result is not None
+    doc = result.to_json()
+    doc["campaign"] = {
+        "id": outcome.campaign_id,
+        "robot": plan.robot,
+        "poses_planned": outcome.poses_planned,
+        "poses_measured": outcome.poses_measured,
+        "skipped": outcome.skipped,
+        "write_back": plan["write_back"]["mode"],
+        "written": outcome.written,
+        "parameters_before": parameters_to_mapping(before),
+    }
+    if outcome.verification is not None:
+        doc["verification"] = outcome.verification.to_json()
+    (directory / "result.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
+
+    lines = [
+        f"# Calibration campaign {outcome.campaign_id}",
+        "",
+        f"Robot `{plan.robot}`, {outcome.poses_measured} of {outcome.poses_planned} poses measured"
+        + (f", skipped: {outcome.skipped}" if outcome.skipped else "")
+        + f". Write-back: {plan['write_back']['mode']}, {'written' if outcome.written else 'not written'}.",
+        "",
+        "```",
+        calibration_report([result]),
+        "```",
+    ]
+    if outcome.verification is not None:
+        lines += [
+            "",
+            "## Verification (fresh Cartesian targets through IK)",
+            "",
+            "| model | targets | mean mm | max mm |",
+            "|---|---:|---:|---:|",
+        ]
+        for name, row in outcome.verification.to_json().items():
+            lines.append(
+                f"| {name} | {row['targets']} | {row['mean_mm']:.4f} | {row['max_mm']:.4f} |"
+            )
+    lines += ["", "Plots: `influence.png`, `errors.png`."]
+    (directory / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    _plots(directory, data, split, before, result.vector)
+
+
+def _plots(
+    directory: Path,
+    data: Measurements,
+    split: tuple[str, ...],
+    before: FloatArray,
+    after: FloatArray,
+) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from katanad.cli.influence import plot_influence
+
+    plot_influence(influence(data.q_deg, before), directory / "influence.png", len(data))
+    fig, ax = plt.subplots(figsize=(10, 4), layout="constrained")
+    held = np.array(split) == "valid"
+    e0 = np.linalg.norm(residuals(data, extend(before)), axis=1)
+    e1 = np.linalg.norm(residuals(data, after), axis=1)
+    x = np.arange(len(data))
+    ax.plot(x, e0, "k.", label="before")
+    ax.plot(x[~held], e1[~held], ".", color="#4c72b0", label="after (calibration poses)")
+    ax.plot(x[held], e1[held], "o", color="#c44e52", mfc="none", label="after (held out)")
+    ax.set_xlabel("pose (measuring order)")
+    ax.set_ylabel("|dP|, mm")
+    ax.set_yscale("log")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.savefig(directory / "errors.png", dpi=110)
+    plt.close(fig)

@@ -1,0 +1,478 @@
+"""One calibration campaign: connect, measure every pose, calibrate, write back, verify, report.
+
+Everything that happens is recorded in the campaign directory as it happens: the plan
+(``plan.yaml``), the recording (``campaign-NNN.mcap``, one segment per run, so a resumed campaign
+never touches a file a crash may have cut), the parameters the arm held before
+(``params-before.yaml``), and at the end ``report.md``, ``result.json`` and the plots.
+
+Faults: a pose whose measurement keeps failing is skipped and reported, and the campaign goes
+on; a motor fault or a lost node (the driver has already quick-stopped the arm), a tracker that
+does not come back, or a stop request end acquisition with status ``interrupted``: the arm
+holds, the recording is finished, and ``--resume DIR`` continues from the last completed pose.
+"""
+
+from __future__ import annotations
+
+import shutil
+import threading
+import time
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from drivers.katana.arm import JointState, KatanaArm
+from drivers.katana.errors import BusError
+from drivers.tracker import (
+    InsufficientFramesError,
+    PoseSample,
+    SamplingCriteria,
+    TrackerConnectionError,
+    TrackerError,
+    collect_frames,
+    summarise_frames,
+)
+from katanad import __version__
+from katanad.calibration.identify import CalibrationResult, Options, identify
+from katanad.campaign.hardware import Hardware, connect
+from katanad.campaign.poses import PosePlan, candidate_names, plan_poses
+from katanad.campaign.verify import Verification, verification_targets, verify
+from katanad.errors import FaultError, InputError
+from katanad.interchange.params import write_parameters
+from katanad.kinematics.forward import euler_zxz
+from katanad.kinematics.model import FloatArray, parameters_to_mapping
+from katanad.plan import Plan, validate
+from katanad.recording.reader import measurements_from_recording, read_recording
+from katanad.recording.writer import CampaignRecorder
+from katanad.telemetry import CampaignTelemetry
+
+_MIN_FREE_BYTES = 50 * 2**20
+_SETTLE_READS = 20
+
+
+class StopRequested(Exception):  # noqa: N818 - a request, not an error
+    """The operator (SIGTERM, abort) asked the campaign to stop between poses."""
+
+
+@dataclass
+class Outcome:
+    directory: Path
+    campaign_id: str
+    status: str  # done | interrupted | failed
+    poses_planned: int
+    poses_measured: int
+    skipped: list[int] = field(default_factory=list)
+    result: CalibrationResult | None = None
+    written: bool = False
+    verification: Verification | None = None
+    message: str = ""
+
+
+def prepare_directory(directory: Path) -> None:
+    """Refuse, before anything moves, an output directory that cannot hold the campaign."""
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        probe = directory / ".write-test"
+        probe.write_bytes(b"ok")
+        probe.unlink()
+    except OSError as exc:
+        raise InputError(
+            f"output directory {directory}: not writable: {exc.strerror or exc}"
+        ) from None
+    free = shutil.disk_usage(directory).free
+    if free < _MIN_FREE_BYTES:
+        raise InputError(
+            f"output directory {directory}: only {free // 2**20} MiB free, need {_MIN_FREE_BYTES // 2**20}"
+        )
+
+
+def _segment_path(directory: Path) -> Path:
+    existing = sorted(directory.glob("campaign-*.mcap"))
+    return directory / f"campaign-{len(existing) + 1:03d}.mcap"
+
+
+class Campaign:
+    """Runs the plan in ``directory``; ``stop`` (a threading.Event) ends it between poses."""
+
+    def __init__(
+        self,
+        plan: Plan,
+        directory: Path,
+        telemetry: CampaignTelemetry | None = None,
+        stop: threading.Event | None = None,
+        echo: Callable[[str], None] = print,
+        progress: Callable[[dict[str, Any]], None] | None = None,
+    ) -> None:
+        self.plan = plan
+        self.directory = directory
+        self.telemetry = telemetry or CampaignTelemetry(None, plan.robot)
+        self.stop = stop or threading.Event()
+        self.echo = echo
+        self.on_progress = progress
+        self.campaign_id = directory.name
+        self._started = time.monotonic()
+        self._last_error: str | None = None
+
+    # -- entry points ------------------------------------------------------------------------
+
+    @classmethod
+    def resume(cls, directory: Path, **kwargs: Any) -> Campaign:
+        """The campaign of ``directory`` with the plan it was started with."""
+        stored = directory / "plan.yaml"
+        if not stored.is_file():
+            raise InputError(f"{directory}: not a campaign directory (no plan.yaml)")
+        plan = validate(yaml.safe_load(stored.read_text(encoding="utf-8")), str(stored))
+        return cls(plan, directory, **kwargs)
+
+    def run(self, hardware: Hardware | None = None) -> Outcome:
+        prepare_directory(self.directory)
+        plan_file = self.directory / "plan.yaml"
+        if not plan_file.exists():
+            plan_file.write_text(
+                yaml.safe_dump(self.plan.document(), sort_keys=False), encoding="utf-8"
+            )
+        poses = plan_poses(self.plan)
+        split = self._split(len(poses.q_deg))
+        done = self._completed()
+        if hardware is not None:
+            return self._run_with(hardware, poses, split, done)
+        with connect(self.plan) as connected:
+            return self._run_with(connected, poses, split, done)
+
+    # -- the phases --------------------------------------------------------------------------
+
+    def _run_with(
+        self, hw: Hardware, poses: PosePlan, split: list[str], done: dict[int, dict[str, Any]]
+    ) -> Outcome:
+        outcome = Outcome(
+            self.directory, self.campaign_id, "interrupted", len(poses.q_deg), len(done)
+        )
+        metadata = {
+            "campaign": {
+                "id": self.campaign_id,
+                "robot": self.plan.robot,
+                "software": f"katanad {__version__}",
+            },
+            "plan": {"yaml": yaml.safe_dump(self.plan.document(), sort_keys=False)},
+        }
+        with CampaignRecorder(_segment_path(self.directory), metadata) as rec:
+            try:
+                before = self._read_model(hw.arm, rec)
+                if hw.arm.needs_homing():
+                    self._event(
+                        rec, "homing", "encoders not referenced: mechanical-stop calibration"
+                    )
+                    hw.arm.home()
+                self._event(
+                    rec, "started", f"{len(poses.q_deg)} poses, {len(done)} already measured"
+                )
+                self._acquire(hw, rec, poses.q_deg, split, done, outcome)
+                outcome.status = "calibrating"
+                self._progress("calibrating", len(poses.q_deg), len(poses.q_deg))
+                self._finish(hw, rec, before, outcome)
+                outcome.status = "done"
+            except StopRequested:
+                outcome.message = "stopped on request; resume to continue"
+                self._event(rec, "interrupted", outcome.message)
+            except (BusError, TrackerConnectionError) as exc:
+                self._hold(hw.arm)
+                outcome.message = str(exc)
+                self._event(rec, "interrupted", f"{exc}; the arm holds; resume to continue")
+            except FaultError as exc:
+                self._hold(hw.arm)
+                outcome.status, outcome.message = "failed", str(exc)
+                self._event(rec, "failed", str(exc))
+            phase = outcome.status if outcome.status in ("done", "failed") else "interrupted"
+            outcome.status = phase
+            self._progress(phase, outcome.poses_measured, len(poses.q_deg))
+        return outcome
+
+    def _acquire(
+        self,
+        hw: Hardware,
+        rec: CampaignRecorder,
+        q_plan: FloatArray,
+        split: list[str],
+        done: dict[int, dict[str, Any]],
+        outcome: Outcome,
+    ) -> None:
+        total = len(q_plan)
+        sampling = self.plan["sampling"]
+        criteria = SamplingCriteria(
+            frames=sampling["frames"],
+            min_good_fraction=sampling["min_frames"] / sampling["frames"],
+            outlier_sigmas=sampling["outlier_sigma"],
+            timeout_s=max(2.0, 0.2 * sampling["frames"]),
+        )
+        for index in range(total):
+            if index in done:
+                continue
+            if self.stop.is_set():
+                raise StopRequested
+            measured = self._measure_pose(hw, rec, index, q_plan[index], criteria)
+            if measured is None:
+                outcome.skipped.append(index)
+                self._event(rec, "pose-skipped", f"pose {index}: {self._last_error}", index)
+            else:
+                state, sample = measured
+                rec.pose(pose_message(index, state, sample, split[index]))
+                outcome.poses_measured += 1
+            self._progress("acquiring", index + 1, total)
+
+    def _measure_pose(
+        self,
+        hw: Hardware,
+        rec: CampaignRecorder,
+        index: int,
+        q: FloatArray,
+        criteria: SamplingCriteria,
+    ) -> tuple[JointState, PoseSample] | None:
+        """Move, settle, sample; retried per plan. None: this pose could not be measured."""
+        for _attempt in range(self.plan["sampling"]["retries"] + 1):
+            hw.arm.move_to(q, timeout_s=self.plan["motion"]["move_timeout_s"])
+            state = self._settle(hw.arm)
+            frames = collect_frames(hw.tracker, criteria.frames, criteria.timeout_s)
+            for frame in frames:
+                rec.write("/tracker/frames", _frame_message(frame))
+            try:
+                sample = summarise_frames(frames, hw.base, criteria)
+            except (InsufficientFramesError, TrackerError) as exc:
+                self._last_error = str(exc)
+                continue
+            if float(sample.std.max()) > self.plan["sampling"]["max_std_mm"]:
+                self._last_error = f"pose spread {sample.std.max():.3f} mm over the limit"
+                continue
+            rec.write("/katana/joints", _joint_message(state))
+            rec.write("/tf", _transform_message(sample))
+            self.telemetry.publish("state/joints", _joint_message(state))
+            return state, sample
+        return None
+
+    def _settle(self, arm: KatanaArm) -> JointState:
+        """Wait ``settle_s``, then until two consecutive encoder reads agree within the plan's
+        count tolerance: the recorded angles are where the arm actually stands."""
+        time.sleep(self.plan["motion"]["settle_s"])
+        tolerance = self.plan["motion"]["settle_counts"]
+        state = arm.read_positions()
+        for _ in range(_SETTLE_READS):
+            again = arm.read_positions()
+            if np.all(np.abs(again.counts - state.counts) <= tolerance):
+                return again
+            state = again
+        raise FaultError(f"encoders did not settle within {tolerance} counts")
+
+    def _finish(
+        self, hw: Hardware, rec: CampaignRecorder, before: FloatArray, outcome: Outcome
+    ) -> None:
+        """Calibrate from every recorded pose, write back per plan, verify, report."""
+        rec.flush()
+        recording = read_recording(*sorted(self.directory.glob("campaign-*.mcap")))
+        data, labels = measurements_from_recording(recording)
+        label = np.array(labels)
+        calibration, validation = data.subset(label == "calib"), data.subset(label == "valid")
+        c = self.plan["calibration"]
+        options = Options(
+            c["method"],
+            tuple(candidate_names(self.plan)),
+            c["identify_base"],
+            reject_outliers=c["reject_outliers"],
+        )
+        result = identify(
+            calibration, validation if len(validation) else None, options, start=before
+        )
+        outcome.result = result
+        report = result.to_json()
+        rec.write("/calibration/result", report)
+        self.telemetry.publish("calibration/result", report)
+        self._event(rec, "calibrated", _improvement_text(result))
+
+        model = result.parameters
+        mode = self.plan["write_back"]["mode"]
+        improvement = _improvement(result)
+        if mode == "apply" and improvement >= self.plan["write_back"]["min_improvement"]:
+            stored = hw.arm.write_model(result.parameters, zlib.crc32(self.campaign_id.encode()))
+            rec.write("/arm/parameters", _parameters_message("write", stored.params, stored))
+            model = stored.params
+            outcome.written = True
+            self._event(rec, "written", "parameters written, verified and stored in the arm")
+        elif mode == "apply":
+            self._event(
+                rec,
+                "not-written",
+                f"held-out improvement {improvement:.0%} is below the plan's minimum",
+            )
+        elif mode == "dry-run":
+            diff = {n: v for n, v in parameters_to_mapping(result.parameters - before).items() if v}
+            self._event(
+                rec,
+                "dry-run",
+                "would write: " + ", ".join(f"{n} {v:+.5f}" for n, v in diff.items()),
+            )
+
+        if self.plan["verification"]["enabled"]:
+            self._progress("verifying", outcome.poses_measured, outcome.poses_planned)
+            v = self.plan["verification"]
+            targets = verification_targets(v["count"], v["seed"], self.plan)
+            outcome.verification = verify(
+                hw, targets, {"new": model, "old": before}, self.plan, rec
+            )
+            self._event(rec, "verified", outcome.verification.summary())
+        from katanad.campaign.report import write_report
+
+        write_report(self.directory, self.plan, outcome, data, labels, before)
+
+    # -- helpers -----------------------------------------------------------------------------
+
+    def _split(self, n: int) -> list[str]:
+        """A seeded ``holdout`` fraction of the poses is held out for validation."""
+        held = np.zeros(n, dtype=bool)
+        count = round(self.plan["calibration"]["holdout"] * n)
+        held[np.random.default_rng(self.plan["poses"]["seed"] + 7).permutation(n)[:count]] = True
+        return ["valid" if h else "calib" for h in held]
+
+    def _completed(self) -> dict[int, dict[str, Any]]:
+        segments = sorted(self.directory.glob("campaign-*.mcap"))
+        if not segments:
+            return {}
+        return {int(p["pose_index"]): p for p in read_recording(*segments).poses}
+
+    def _read_model(self, arm: KatanaArm, rec: CampaignRecorder) -> FloatArray:
+        stored = arm.read_model()
+        rec.write("/arm/parameters", _parameters_message("read", stored.params, stored))
+        backup = self.directory / "params-before.yaml"
+        if not backup.exists():
+            write_parameters(
+                backup, stored.params, {"campaign": self.campaign_id, "read": "before the campaign"}
+            )
+        params: FloatArray = stored.params
+        return params
+
+    def _hold(self, arm: KatanaArm) -> None:
+        """Quick-stop again, in case the fault came from outside the driver's moves."""
+        try:
+            arm.stop()
+        except (BusError, OSError, RuntimeError) as exc:
+            self.echo(f"warning: quick stop after the fault failed too: {exc}")
+
+    def _event(
+        self, rec: CampaignRecorder, kind: str, message: str, pose_index: int | None = None
+    ) -> None:
+        if kind in ("pose-skipped", "interrupted", "failed", "not-written"):
+            self._last_error = message
+        rec.event(kind, message, pose_index, campaign_id=self.campaign_id)
+        self.telemetry.publish(
+            "campaign/events",
+            {
+                "kind": kind,
+                "message": message,
+                "pose_index": pose_index,
+                "campaign_id": self.campaign_id,
+            },
+        )
+
+    def _progress(self, phase: str, pose: int, poses: int) -> None:
+        elapsed = time.monotonic() - self._started
+        eta = elapsed / pose * (poses - pose) if pose and phase == "acquiring" else None
+        payload = {
+            "campaign_id": self.campaign_id,
+            "phase": phase,
+            "pose": pose,
+            "poses": poses,
+            "elapsed_s": round(elapsed, 3),
+            "eta_s": None if eta is None else round(eta, 1),
+            "last_error": self._last_error,
+        }
+        self.telemetry.publish("campaign/progress", payload)
+        if self.on_progress is not None:
+            self.on_progress(payload)
+
+
+def _improvement(result: CalibrationResult) -> float:
+    errors = result.validation or {
+        "before": result.calibration_error["before"],
+        "after": result.calibration_error["after"],
+    }
+    before, after = errors["before"]["dp"], errors["after"]["dp"]
+    return 0.0 if before <= 0 else 1.0 - after / before
+
+
+def _improvement_text(result: CalibrationResult) -> str:
+    where = "held-out" if result.validation else "calibration"
+    errors = result.validation or result.calibration_error
+    return f"{result.method}: {where} mean |dP| {errors['before']['dp']:.4f} -> {errors['after']['dp']:.4f} mm"
+
+
+def _joint_message(state: JointState) -> dict[str, Any]:
+    return {
+        "q_deg": state.q_deg.tolist(),
+        "encoder": [int(c) for c in state.counts],
+        "moving": not state.target_reached,
+        "stamp": time.time(),
+    }
+
+
+def _frame_message(frame: Any) -> dict[str, Any]:
+    pose = None
+    if frame.valid:
+        from scipy.spatial.transform import Rotation
+
+        q = Rotation.from_matrix(frame.rotation).as_quat(scalar_first=True)
+        pose = {
+            "position_mm": frame.position.tolist(),
+            "quaternion": q.tolist(),
+            "rms_mm": float(frame.rms_mm),
+        }
+    markers = (
+        None
+        if frame.markers is None
+        else [None if not np.all(np.isfinite(m)) else m.tolist() for m in frame.markers]
+    )
+    return {
+        "frame": int(frame.frame),
+        "valid": bool(frame.valid),
+        "pose": pose,
+        "markers_mm": markers,
+        "stamp": float(frame.timestamp),
+    }
+
+
+def _transform_message(sample: PoseSample) -> dict[str, Any]:
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(sample.rotation).as_quat()
+    now = time.time()
+    return {
+        "timestamp": {"sec": int(now), "nsec": int((now % 1) * 1e9)},
+        "parent_frame_id": "base",
+        "child_frame_id": "tool",
+        "translation": dict(zip("xyz", (sample.position / 1000.0).tolist(), strict=True)),
+        "rotation": {"x": x, "y": y, "z": z, "w": w},
+    }
+
+
+def _parameters_message(action: str, params: FloatArray, stored: Any) -> dict[str, Any]:
+    return {
+        "action": action,
+        "parameters": parameters_to_mapping(params),
+        "stamp": int(max(stored.stamps.values())),
+        "calibration_id": int(next(iter(stored.calibration_ids.values()))),
+    }
+
+
+def pose_message(index: int, state: JointState, sample: PoseSample, split: str) -> dict[str, Any]:
+    """The ``/campaign/poses`` message of a measured pose (DESIGN.md section 8)."""
+    return {
+        "pose_index": index,
+        "pose_id": f"p{index:03d}",
+        "q_deg": state.q_deg.tolist(),
+        "encoder": [int(c) for c in state.counts],
+        "position_mm": sample.position.tolist(),
+        "orientation_deg": euler_zxz(sample.rotation[None])[0].tolist(),
+        "samples": int(sample.count),
+        "std_mm": sample.std.tolist(),
+        "split": split,
+    }

@@ -1,0 +1,128 @@
+"""Verification: command fresh Cartesian targets through IK with a model, measure where the tool
+went, and report the achieved accuracy; the same targets with the old model give the figure to
+compare. This is the number a lab cares about: how well the arm reaches a commanded point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from drivers.tracker import SamplingCriteria, sample_pose
+from katanad.campaign.hardware import Hardware
+from katanad.campaign.poses import motion_of
+from katanad.errors import FaultError
+from katanad.kinematics.inverse import inverse_kinematics
+from katanad.kinematics.model import FloatArray
+from katanad.plan import Plan
+from katanad.poses.iso9283 import WorkspaceLimits, cube_poses, largest_cube
+from katanad.poses.sequence import sequence_poses
+from katanad.recording.writer import CampaignRecorder
+
+
+@dataclass(frozen=True)
+class Targets:
+    """Cartesian targets (N, 3) in mm with the wrist pitch and roll to reach them with."""
+
+    position_mm: FloatArray
+    pitch_deg: FloatArray
+    roll_deg: FloatArray
+
+
+@dataclass(frozen=True)
+class Verification:
+    """Per model name: the position error (mm) at each target reached."""
+
+    errors_mm: dict[str, FloatArray]
+
+    def mean(self, model: str) -> float:
+        return float(self.errors_mm[model].mean())
+
+    def summary(self) -> str:
+        parts = [
+            f"{name}: mean {e.mean():.4f} mm, max {e.max():.4f} mm"
+            for name, e in self.errors_mm.items()
+        ]
+        return (
+            f"verification over {len(next(iter(self.errors_mm.values())))} targets: "
+            + "; ".join(parts)
+        )
+
+    def to_json(self) -> dict[str, dict[str, float]]:
+        return {
+            name: {
+                "targets": int(e.size),
+                "mean_mm": float(e.mean()),
+                "max_mm": float(e.max()),
+                "rms_mm": float(np.sqrt((e**2).mean())),
+            }
+            for name, e in self.errors_mm.items()
+        }
+
+
+def verification_targets(count: int, seed: int, plan: Plan) -> Targets:
+    """Fresh targets in the plan's cube, independent of the measurement poses (own seed)."""
+    p = plan["poses"]
+    limits = WorkspaceLimits(
+        floor_clearance_mm=p["floor_clearance_mm"], joint_margin_deg=p["joint_margin_deg"]
+    )
+    poses = cube_poses(count, seed, limits, largest_cube(limits))
+    return Targets(poses.targets_mm, poses.q_deg[:, 1:4].sum(axis=1), poses.q_deg[:, 4])
+
+
+def verify(
+    hw: Hardware,
+    targets: Targets,
+    models: dict[str, FloatArray],
+    plan: Plan,
+    rec: CampaignRecorder | None = None,
+) -> Verification:
+    """Reach every target with each model in turn (same order), measure, return the errors.
+
+    Only targets every model can reach inside the joint limits are used, so the comparison is
+    on the same points.
+    """
+    margin = plan["poses"]["joint_margin_deg"]
+    solved = {
+        name: inverse_kinematics(
+            targets.position_mm, targets.pitch_deg, targets.roll_deg, params, margin_deg=margin
+        )
+        for name, params in models.items()
+    }
+    reachable = np.logical_and.reduce([r.ok for r in solved.values()])
+    if not reachable.any():
+        raise FaultError("verification: no target is reachable with every model")
+    first = next(iter(solved.values())).q[reachable]
+    order = sequence_poses(first, motion_of(plan), min_change_deg=0.0).order
+    indices = np.flatnonzero(reachable)[order]
+    criteria = SamplingCriteria(
+        frames=plan["sampling"]["frames"],
+        min_good_fraction=plan["sampling"]["min_frames"] / plan["sampling"]["frames"],
+    )
+    errors: dict[str, FloatArray] = {}
+    for name, result in solved.items():
+        err = []
+        for i in indices:
+            hw.arm.move_to(result.q[i], timeout_s=plan["motion"]["move_timeout_s"])
+            state = hw.arm.read_positions()
+            sample = sample_pose(hw.tracker, hw.base, criteria)
+            e = float(np.linalg.norm(sample.position - targets.position_mm[i]))
+            err.append(e)
+            if rec is not None:
+                rec.write(
+                    "/campaign/verification",
+                    {
+                        "model": name,
+                        "target_index": int(i),
+                        "target_mm": targets.position_mm[i].tolist(),
+                        "q_deg": state.q_deg.tolist(),
+                        "encoder": [int(c) for c in state.counts],
+                        "position_mm": sample.position.tolist(),
+                        "error_mm": e,
+                    },
+                )
+        errors[name] = np.array(err)
+        if rec is not None:
+            rec.flush()
+    return Verification(errors)
