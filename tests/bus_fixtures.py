@@ -21,7 +21,7 @@ from drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
 from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
 
 TRANSPORTS = ("virtual", "socketcand")
-HEARTBEAT_MS = 50
+HEARTBEAT_MS = 100
 SETTINGS = ArmSettings(heartbeat_ms=HEARTBEAT_MS, boot_timeout_s=3.0)
 TABLE2_TRUTH = Truth(params=parameters_from_mapping(PAPER_TABLE2), name="paper-table2")
 

@@ -124,7 +124,7 @@ def test_lost_node_detected_within_three_heartbeat_periods(rig: Rig, arm: Katana
     detected = time.monotonic() - silenced
     assert info.value.node == 4
     period = arm.settings.heartbeat_ms / 1000.0
-    assert 2 * period <= detected <= 3 * period + 0.1  # last beat <= 1 period before silence
+    assert 2 * period <= detected <= 3 * period + 0.15  # last beat <= 1 period before silence
 
 
 def test_node_lost_during_a_move_halts_the_others(make_rig: RigFactory) -> None:

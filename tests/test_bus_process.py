@@ -56,7 +56,7 @@ def emulator_process(state: Path) -> Iterator[int]:
 
 def _connect(port: int) -> KatanaArm:
     bus = BusConfig("socketcand", "can0", options={"host": "127.0.0.1", "port": port})
-    return KatanaArm(bus, ArmSettings(heartbeat_ms=50))
+    return KatanaArm(bus, ArmSettings(heartbeat_ms=100))
 
 
 def test_driver_moves_and_calibrates_an_arm_in_another_process(tmp_path: Path) -> None:
