@@ -142,7 +142,7 @@ def test_emulator_close_leaves_no_thread(tmp_path: Path) -> None:
     assert set(threading.enumerate()) == before
 
 
-def test_drive_clips_a_target_beyond_its_software_limits(rig: Rig) -> None:
+def test_drive_clips_targets_and_refuses_unsupported_modes(rig: Rig) -> None:
     rig.connect()  # homed, enabled, operational
     network, node = _remote(rig.channel, 2)
     try:
@@ -152,6 +152,9 @@ def test_drive_clips_a_target_beyond_its_software_limits(rig: Rig) -> None:
         status = node.sdo[co.STATUSWORD].raw
         assert status & (1 << 11)  # internal limit active
         assert abs(node.sdo[co.POSITION_ACTUAL].raw - upper) <= 2
+        for index, value in ((co.MODE, 3), (co.HOMING_METHOD, 35)):  # velocity mode, method 35
+            with pytest.raises(canopen.SdoAbortedError, match="0x06090030"):
+                node.sdo[index].raw = value
     finally:
         network.disconnect()
 

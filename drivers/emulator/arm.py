@@ -52,6 +52,7 @@ _SYNC = 0x80
 _NMT = 0x000
 _RESET_COMMANDS = (0x81, 0x82)
 _ABORT_REFUSED = 0x08000020  # "data cannot be transferred or stored"
+_ABORT_VALUE_RANGE = 0x06090030  # "value range of parameter exceeded"
 _GRAVITY = 9.80665
 _HOLD_ERROR_COUNTS = 2.0  # a settled servo sits within this of its target
 #: Registers persisted by a 0x1010 store: the arm's kinematic model.
@@ -492,10 +493,17 @@ class ArmEmulator:
     def _on_write(
         self, node_id: int, index: int, subindex: int, od: ODVariable, data: bytes
     ) -> None:
-        """SDO downloads with side effects: controlword, store; and the refused-write fault."""
+        """SDO downloads with side effects (controlword, store), values the drive does not
+        support (modes, homing methods), and the refused-write fault."""
         if (node_id, index) in self.faults.refused_writes:
             raise SdoAbortedError(_ABORT_REFUSED)
         value = od.decode_raw(data)
+        supported = {
+            co.MODE: (co.MODE_PROFILE_POSITION, co.MODE_HOMING),
+            co.HOMING_METHOD: (co.HOMING_MECHANICAL_STOP,),
+        }
+        if value not in supported.get(index, (value,)):
+            raise SdoAbortedError(_ABORT_VALUE_RANGE)
         if index == co.CONTROLWORD and node_id in self.drives:
             self.drives[node_id].control(int(value))
         elif index == co.STORE_PARAMETERS and subindex == 1:
