@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo reproduce test lint bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -13,7 +13,10 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/python tools/reproduce_paper.py
+	$(BIN)/katanad run-campaign config/plans/demo.yaml
+
+reproduce: $(STAMP)
+	$(BIN)/python tools/reproduce_paper.py --plots out/reproduction
 
 lint: $(STAMP)
 	$(BIN)/ruff check katanad drivers protocols tools tests

@@ -1,0 +1,154 @@
+"""The whole product across processes: `katanad emulate` in one, `katanad run-campaign` in
+another, over the socketcand bridge and loopback TCP, a full 118-pose campaign with write-back
+and verification; then a campaign killed with SIGKILL mid-way and resumed."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from drivers.emulator.truth import load_truth
+from katanad.campaign.hardware import connect
+from katanad.campaign.verify import verification_targets, verify
+from katanad.plan import validate
+from katanad.recording.reader import read_recording
+
+ROOT = Path(__file__).resolve().parents[1]
+TRUTH = ROOT / "config" / "emulator" / "paper-table2.yaml"
+
+
+@pytest.fixture(scope="module")
+def emulator(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+    state = tmp_path_factory.mktemp("nvm")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "katanad", "emulate", "--truth", str(TRUTH), "--can-port", "0",
+         "--tracker-port", "0", "--speed", "0", "--state", str(state)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert proc.stdout is not None
+        ready = proc.stdout.readline()
+        match = re.search(
+            r"can=socketcand://127\.0\.0\.1:(\d+)/can0 tracker=127\.0\.0\.1:(\d+)", ready
+        )
+        assert match, ready + (proc.stderr.read() if proc.stderr else "")
+        yield {"can": int(match[1]), "tracker": int(match[2]), "proc": proc}
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def plan_doc(ports: dict[str, Any], **overrides: Any) -> dict[str, Any]:
+    doc: dict[str, Any] = {
+        "robot": "katana-int",
+        "bus": {
+            "kind": "can",
+            "interface": "socketcand",
+            "channel": "can0",
+            "host": "127.0.0.1",
+            "port": ports["can"],
+        },
+        "tracker": {"protocol": "ndi", "host": "127.0.0.1", "port": ports["tracker"]},
+        "poses": {"count": 118, "seed": 11},
+        "motion": {"settle_s": 0},
+        "sampling": {"frames": 10, "min_frames": 8},
+        "write_back": {"mode": "apply"},
+        "verification": {"count": 20, "seed": 77},
+        "zenoh": {"enabled": False},
+    }
+    for section, values in overrides.items():
+        doc[section].update(values)
+    return doc
+
+
+def write_plan(path: Path, doc: dict[str, Any]) -> Path:
+    path.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    return path
+
+
+def run_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "katanad", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
+
+
+def test_full_campaign_across_processes(emulator: dict[str, Any], tmp_path: Path) -> None:
+    doc = plan_doc(emulator)
+    directory = tmp_path / "full"
+    done = run_cli(
+        "run-campaign", str(write_plan(tmp_path / "plan.yaml", doc)), "--out", str(directory)
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    recording = read_recording(*sorted(directory.glob("campaign-*.mcap")))
+    poses = recording.poses
+    assert len(poses) == 118
+    q = np.array([p["q_deg"] for p in poses])
+    assert np.all(np.abs(np.diff(q, axis=0)) > 0.5)  # every step changed all five joints
+    result = recording.topic("/calibration/result")[-1]
+    reported = np.array(list(result["parameters"].values()))
+
+    plan = validate(doc)
+    truth = load_truth(TRUTH).params
+    with connect(plan) as hw:
+        stored = hw.arm.read_model().params
+        # Parameters the arm now holds are those reported (REAL32 in the nodes).
+        np.testing.assert_allclose(stored, reported, atol=1e-4)
+        targets = verification_targets(20, 77, plan)
+        # The floor: the same verification commanded with the true parameters.
+        floor = verify(hw, targets, {"truth": truth, "new": stored}, plan)
+    verified = recording.topic("/campaign/verification")
+    new = np.mean([v["error_mm"] for v in verified if v["model"] == "new"])
+    old = np.mean([v["error_mm"] for v in verified if v["model"] == "old"])
+    assert new < old
+    assert new <= 1.5 * floor.mean("truth"), (new, floor.mean("truth"))
+    assert floor.mean("new") <= 1.5 * floor.mean("truth")
+
+
+def test_killed_campaign_resumes_to_the_same_pose_count(
+    emulator: dict[str, Any], tmp_path: Path
+) -> None:
+    doc = plan_doc(emulator, write_back={"mode": "dry-run"}, verification={"enabled": False})
+    plan_file = write_plan(tmp_path / "plan.yaml", doc)
+    directory = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "katanad", "run-campaign", str(plan_file), "--out", str(directory)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        measured = 0
+        while time.monotonic() < deadline and measured < 30:
+            time.sleep(0.2)
+            segment = directory / "campaign-001.mcap"
+            if segment.exists():
+                measured = len(read_recording(segment).poses)
+        assert measured >= 30
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    cut = read_recording(directory / "campaign-001.mcap")
+    assert cut.truncated and 30 <= len(cut.poses) < 118
+    resumed = run_cli("run-campaign", str(plan_file), "--resume", str(directory))
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    both = read_recording(*sorted(directory.glob("campaign-*.mcap")))
+    assert [p["pose_index"] for p in both.poses] == list(range(118))
+    second = read_recording(directory / "campaign-002.mcap").topic("/campaign/poses")
+    assert min(p["pose_index"] for p in second) >= len(cut.poses)  # done poses not measured again
