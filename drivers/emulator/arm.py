@@ -20,7 +20,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, ParamSpec, TypeVar
 
 import can
 import canopen
@@ -48,6 +48,8 @@ from katanad.kinematics.forward import DEG, forward_kinematics, linearise
 from katanad.kinematics.model import INDEX, NOMINAL, FloatArray
 from protocols.katana450 import eds_for_node
 
+_P = ParamSpec("_P")
+_R = TypeVar("_R")
 _SYNC = 0x80
 _NMT = 0x000
 _RESET_COMMANDS = (0x81, 0x82)
@@ -396,8 +398,10 @@ class ArmEmulator:
         for node_id in ALL_NODES:
             self._boot(node_id)
 
-    def _locked(self, fn: Any) -> Any:
-        def run(*args: Any, **kwargs: Any) -> Any:
+    def _locked(self, fn: Callable[_P, _R]) -> Callable[_P, _R]:
+        """``fn`` run under the emulator's lock (CAN callbacks and the true-pose query)."""
+
+        def run(*args: _P.args, **kwargs: _P.kwargs) -> _R:
             with self._lock:
                 return fn(*args, **kwargs)
 
