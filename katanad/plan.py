@@ -280,6 +280,12 @@ SCHEMA: dict[str, list[Key]] = {
             60.0,
             "a move not reached by then is a fault",
         ),
+        key(
+            "on_collision",
+            choice("abort", "skip-pose"),
+            "abort",
+            "following error: end the campaign (resumable), or reset the drives and skip the pose",
+        ),
     ],
     "sampling": [
         key("frames", integer(1), 20, "tracker frames averaged per pose"),
@@ -287,7 +293,7 @@ SCHEMA: dict[str, list[Key]] = {
         key(
             "outlier_sigma",
             number(0.0, exclusive=True),
-            3.0,
+            6.0,
             "frames beyond this many std from the median are dropped",
         ),
         key(

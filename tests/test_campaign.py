@@ -8,31 +8,12 @@ from typing import Any
 
 import numpy as np
 import pytest
+from campaign_plans import small_plan
 
 from katanad.campaign.hardware import connect
 from katanad.campaign.runner import Campaign, prepare_directory
 from katanad.errors import InputError
-from katanad.plan import Plan, validate
 from katanad.recording.reader import read_recording
-
-ROOT = Path(__file__).resolve().parents[1]
-TRUTH = str(ROOT / "config" / "emulator" / "paper-table2.yaml")
-
-
-def small_plan(**sections: dict[str, Any]) -> Plan:
-    doc: dict[str, Any] = {
-        "robot": "katana-test",
-        "bus": {"kind": "emulator", "truth": TRUTH, "speed": 0},
-        "poses": {"count": 40, "seed": 4},
-        "motion": {"settle_s": 0},
-        "sampling": {"frames": 10, "min_frames": 8},
-        "write_back": {"mode": "apply"},
-        "verification": {"count": 8},
-        "zenoh": {"enabled": False},
-    }
-    for name, values in sections.items():
-        doc.setdefault(name, {}).update(values)
-    return validate(doc)
 
 
 def test_campaign_measures_every_pose_changes_all_joints_and_writes_back(tmp_path: Path) -> None:

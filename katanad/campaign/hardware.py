@@ -41,7 +41,10 @@ class Hardware:
     arm: KatanaArm
     tracker: FrameSource
     base: BaseTransform
-    emulator: Any = None  # the in-process ArmEmulator, for tests' eyes only
+    # The in-process emulators (bus.kind emulator), for fault-injection tests only: the campaign
+    # itself never looks at them.
+    emulator: Any = None
+    tracker_emulator: Any = None
 
 
 def base_transform(plan: Plan) -> BaseTransform:
@@ -79,7 +82,7 @@ def connect(plan: Plan) -> Iterator[Hardware]:
     """Everything the campaign needs, closed again (threads joined) however the block ends."""
     with contextlib.ExitStack() as stack:
         bus, tracker = plan["bus"], plan["tracker"]
-        emulator = None
+        emulator = emulated = None
         if bus["kind"] == "emulator":
             from drivers.emulator.arm import ArmEmulator
             from drivers.emulator.tracker import TrackerEmulator, TrackerEmulatorConfig
@@ -112,4 +115,4 @@ def connect(plan: Plan) -> Iterator[Hardware]:
         arm = stack.enter_context(KatanaArm(config, arm_settings(plan)))
         client = _tracker_client(plan, host, port)
         stack.enter_context(client)  # type: ignore[arg-type]
-        yield Hardware(arm, client, base_transform(plan), emulator)
+        yield Hardware(arm, client, base_transform(plan), emulator, emulated)

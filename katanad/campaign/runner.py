@@ -26,7 +26,7 @@ import numpy as np
 import yaml
 
 from drivers.katana.arm import JointState, KatanaArm
-from drivers.katana.errors import BusError
+from drivers.katana.errors import BusError, FollowingError, ParameterWriteError
 from drivers.tracker import (
     InsufficientFramesError,
     PoseSample,
@@ -39,6 +39,7 @@ from drivers.tracker import (
 from katanad import __version__
 from katanad.calibration.identify import CalibrationResult, Options, identify
 from katanad.campaign.hardware import Hardware, connect
+from katanad.campaign.lock import RobotLock
 from katanad.campaign.poses import PosePlan, candidate_names, plan_poses
 from katanad.campaign.verify import Verification, verification_targets, verify
 from katanad.errors import FaultError, InputError
@@ -138,9 +139,9 @@ class Campaign:
         poses = plan_poses(self.plan)
         split = self._split(len(poses.q_deg))
         done = self._completed()
-        if hardware is not None:
+        if hardware is not None:  # the caller (the service) owns the bus and its lock
             return self._run_with(hardware, poses, split, done)
-        with connect(self.plan) as connected:
+        with RobotLock(self.plan.robot), connect(self.plan) as connected:
             return self._run_with(connected, poses, split, done)
 
     # -- the phases --------------------------------------------------------------------------
@@ -174,7 +175,7 @@ class Campaign:
                 outcome.status = "calibrating"
                 self._progress("calibrating", len(poses.q_deg), len(poses.q_deg))
                 self._finish(hw, rec, before, outcome)
-                outcome.status = "done"
+                outcome.status = "failed" if outcome.message else "done"
             except StopRequested:
                 outcome.message = "stopped on request; resume to continue"
                 self._event(rec, "interrupted", outcome.message)
@@ -233,7 +234,16 @@ class Campaign:
     ) -> tuple[JointState, PoseSample] | None:
         """Move, settle, sample; retried per plan. None: this pose could not be measured."""
         for _attempt in range(self.plan["sampling"]["retries"] + 1):
-            hw.arm.move_to(q, timeout_s=self.plan["motion"]["move_timeout_s"])
+            try:
+                hw.arm.move_to(q, timeout_s=self.plan["motion"]["move_timeout_s"])
+            except FollowingError as exc:
+                if self.plan["motion"]["on_collision"] != "skip-pose":
+                    raise
+                # The driver has quick-stopped the arm; reset the drives and go on without it.
+                self._event(rec, "collision", f"{exc}; drives reset, pose skipped", index)
+                hw.arm.recover()
+                self._last_error = str(exc)
+                return None
             state = self._settle(hw.arm)
             frames = collect_frames(hw.tracker, criteria.frames, criteria.timeout_s)
             for frame in frames:
@@ -294,11 +304,21 @@ class Campaign:
         mode = self.plan["write_back"]["mode"]
         improvement = _improvement(result)
         if mode == "apply" and improvement >= self.plan["write_back"]["min_improvement"]:
-            stored = hw.arm.write_model(result.parameters, zlib.crc32(self.campaign_id.encode()))
-            rec.write("/arm/parameters", _parameters_message("write", stored.params, stored))
-            model = stored.params
-            outcome.written = True
-            self._event(rec, "written", "parameters written, verified and stored in the arm")
+            try:
+                stored = hw.arm.write_model(
+                    result.parameters, zlib.crc32(self.campaign_id.encode())
+                )
+            except ParameterWriteError as exc:
+                # All or nothing: the driver has put the previous set back in every node.
+                kept = hw.arm.read_model()
+                rec.write("/arm/parameters", _parameters_message("read", kept.params, kept))
+                outcome.message = f"write-back failed: {exc}"
+                self._event(rec, "write-failed", outcome.message)
+            else:
+                rec.write("/arm/parameters", _parameters_message("write", stored.params, stored))
+                model = stored.params
+                outcome.written = True
+                self._event(rec, "written", "parameters written, verified and stored in the arm")
         elif mode == "apply":
             self._event(
                 rec,
@@ -343,6 +363,14 @@ class Campaign:
     def _read_model(self, arm: KatanaArm, rec: CampaignRecorder) -> FloatArray:
         stored = arm.read_model()
         rec.write("/arm/parameters", _parameters_message("read", stored.params, stored))
+        ids = set(stored.calibration_ids.values())
+        if len(ids) > 1:  # a write-back cut short between the nodes' stores
+            self._event(
+                rec,
+                "mixed-model",
+                f"the arm's nodes hold different calibration ids {sorted(ids)}: a mixed parameter "
+                "set; calibrating against it anyway, restore a known set with katanad params restore",
+            )
         backup = self.directory / "params-before.yaml"
         if not backup.exists():
             write_parameters(

@@ -1,0 +1,262 @@
+"""Faults injected into real campaigns (in-process emulator, real driver and tracker client):
+what katanad does about each. docs/RELIABILITY.md lists these tests next to the faults."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+from campaign_plans import TRUTH, small_plan
+
+from drivers.emulator.arm import ArmEmulator
+from drivers.emulator.truth import load_truth
+from drivers.katana.arm import BusConfig, KatanaArm
+from katanad.campaign.hardware import Hardware, connect
+from katanad.campaign.lock import RobotLock
+from katanad.campaign.runner import Campaign, Outcome
+from katanad.plan import Plan
+from katanad.recording.reader import read_recording
+
+Injector = Callable[[Hardware, int], None]
+
+
+def run_with_fault(plan: Plan, directory: Path, inject: Injector) -> tuple[Outcome, dict[int, str]]:
+    """Run ``plan``; ``inject(hw, pose)`` is called as each pose completes. Returns the outcome
+    and the CiA 402 state each emulated drive is left in ("quick_stop": it holds)."""
+
+    def progress(p: dict[str, Any]) -> None:
+        if p["phase"] == "acquiring":
+            inject(hw, p["pose"])
+
+    with connect(plan) as hw:
+        outcome = Campaign(plan, directory, progress=progress, echo=lambda _: None).run(hw)
+        states = {joint: drive.state for joint, drive in hw.emulator.drives.items()}
+    return outcome, states
+
+
+def events(directory: Path) -> list[dict[str, Any]]:
+    return read_recording(*sorted(directory.glob("campaign-*.mcap"))).topic("/campaign/events")
+
+
+def test_tracker_dropping_the_connection_is_reconnected_and_the_pose_measured(
+    tmp_path: Path,
+) -> None:
+    def drop(hw: Hardware, pose: int) -> None:
+        if pose in (5, 20):
+            hw.tracker_emulator.disconnect_clients()
+
+    outcome, _ = run_with_fault(small_plan(verification={"enabled": False}), tmp_path / "c", drop)
+    assert outcome.status == "done" and outcome.skipped == []
+    assert len(read_recording(*sorted((tmp_path / "c").glob("*.mcap"))).poses) == 40
+
+
+def test_tracker_that_does_not_come_back_interrupts_a_resumable_campaign(tmp_path: Path) -> None:
+    def kill(hw: Hardware, pose: int) -> None:
+        if pose == 12:
+            hw.tracker_emulator.stop()
+
+    outcome, states = run_with_fault(
+        small_plan(verification={"enabled": False}), tmp_path / "c", kill
+    )
+    assert outcome.status == "interrupted" and outcome.poses_measured == 12
+    assert "unreachable" in outcome.message
+    assert set(states.values()) == {"quick_stop"}  # the arm holds
+    assert events(tmp_path / "c")[-1]["kind"] == "interrupted"
+    resumed = Campaign.resume(tmp_path / "c", echo=lambda _: None).run()
+    assert resumed.status == "done"
+    assert len(read_recording(*sorted((tmp_path / "c").glob("*.mcap"))).poses) == 40
+
+
+def test_occluded_markers_retry_then_skip_the_pose(tmp_path: Path) -> None:
+    def occlude(hw: Hardware, pose: int) -> None:
+        emu = hw.tracker_emulator
+        hidden = frozenset({0}) if pose == 10 else frozenset()
+        emu.config = dataclasses.replace(emu.config, occluded_markers=hidden)
+
+    outcome, _ = run_with_fault(
+        small_plan(verification={"enabled": False}), tmp_path / "c", occlude
+    )
+    assert outcome.status == "done"
+    assert outcome.skipped == [10]
+    skipped = [e for e in events(tmp_path / "c") if e["kind"] == "pose-skipped"]
+    assert [e["pose_index"] for e in skipped] == [10]
+    assert len(read_recording(*sorted((tmp_path / "c").glob("*.mcap"))).poses) == 39
+
+
+def test_lost_heartbeat_stops_the_campaign_with_the_arm_holding(tmp_path: Path) -> None:
+    def silence(hw: Hardware, pose: int) -> None:
+        if pose == 8:
+            hw.emulator.silence(3)
+            time.sleep(0.5)  # > 3 heartbeat periods (100 ms)
+
+    outcome, states = run_with_fault(small_plan(), tmp_path / "c", silence)
+    assert outcome.status == "interrupted"
+    assert "joint 3" in outcome.message
+    assert outcome.poses_measured == 8
+    # Every joint that can still hear the bus was quick-stopped; the silent one cannot be.
+    assert {j: s for j, s in states.items() if j != 3} == dict.fromkeys((1, 2, 4, 5), "quick_stop")
+    assert outcome.result is None  # no calibration, no write-back from an interrupted campaign
+
+
+@pytest.mark.parametrize("policy", ["abort", "skip-pose"])
+def test_collision_follows_the_plan_policy(tmp_path: Path, policy: str) -> None:
+    def collide(hw: Hardware, pose: int) -> None:
+        if pose == 6:
+            hw.emulator.force_following_error(2)
+
+    plan = small_plan(motion={"on_collision": policy}, verification={"enabled": False})
+    outcome, states = run_with_fault(plan, tmp_path / policy, collide)
+    kinds = [e["kind"] for e in events(tmp_path / policy)]
+    if policy == "abort":
+        assert set(states.values()) <= {"quick_stop", "fault"}
+        assert outcome.status == "interrupted" and "joint 2" in outcome.message
+        assert "following error" in outcome.message
+    else:
+        assert outcome.status == "done" and outcome.skipped == [6]
+        assert "collision" in kinds
+
+
+def test_lost_frames_on_the_bus_are_retried_and_the_data_is_right(tmp_path: Path) -> None:
+    dropped = []
+
+    def lose(hw: Hardware, pose: int) -> None:
+        node = 1 + pose % 5
+        hw.emulator.drop_frames(0x580 + node, 1)  # an SDO response
+        hw.emulator.drop_frames(0x180 + node, 1)  # a position TPDO
+        dropped.append(2)
+
+    plan = small_plan(verification={"enabled": False})
+    outcome, _ = run_with_fault(plan, tmp_path / "c", lose)
+    assert outcome.status == "done" and outcome.skipped == []
+    assert sum(dropped) >= 70
+    assert outcome.result is not None and outcome.result.validation is not None
+    assert outcome.result.validation["after"]["dp"] < 0.05  # the data is still right
+
+
+def test_failed_write_on_one_node_is_rolled_back(tmp_path: Path) -> None:
+    plan = small_plan(verification={"enabled": False})
+    with connect(plan) as hw:
+        before = hw.arm.read_model()
+        hw.emulator.refuse_sdo_write(4, 0x2100)
+        outcome = Campaign(plan, tmp_path / "c", echo=lambda _: None).run(hw)
+        after = hw.arm.read_model()
+    assert outcome.status == "failed" and not outcome.written
+    assert "write-back failed" in outcome.message and "restored" in outcome.message
+    np.testing.assert_array_equal(after.params, before.params)
+    assert after.calibration_ids == before.calibration_ids
+    assert "write-failed" in [e["kind"] for e in events(tmp_path / "c")]
+
+
+def test_restart_between_write_and_store_keeps_the_old_set(tmp_path: Path) -> None:
+    state = tmp_path / "nvm"
+    truth = load_truth(TRUTH)
+    channel = f"restart-{os.getpid()}"
+    with (
+        ArmEmulator(channel, truth, speed=0, state_dir=state),
+        KatanaArm(BusConfig("virtual", channel)) as arm,
+    ):
+        old = arm.read_model()
+        new = old.params.copy()
+        new[2] += 0.05
+        arm.write_model(new, calibration_id=7, stamp=1_800_000_000)  # written and stored
+        newer = new.copy()
+        newer[6] += 0.05
+        # Written into every node but not stored: the power goes before 0x1010.
+        for node in range(1, 7):
+            arm._write_node_model(node, _records(newer)[node], 1_800_000_100, 8)
+    with (
+        ArmEmulator(channel, truth, speed=0, state_dir=state),
+        KatanaArm(BusConfig("virtual", channel)) as arm,
+    ):
+        after = arm.read_model()
+    np.testing.assert_allclose(after.params, new, atol=1e-4)
+    assert set(after.calibration_ids.values()) == {7}  # one set, not a mix
+    assert set(after.stamps.values()) == {1_800_000_000}
+
+
+def _records(params: np.ndarray) -> dict[int, tuple[float, ...]]:
+    from drivers.katana.encoding import link_records
+
+    return link_records(params)
+
+
+def test_second_master_on_the_same_robot_is_refused(tmp_path: Path) -> None:
+    plan_file = tmp_path / "plan.yaml"
+    plan_file.write_text(
+        yaml.safe_dump({"robot": "katana-locked", "bus": {"kind": "emulator", "truth": TRUTH}}),
+        encoding="utf-8",
+    )
+    env = {**os.environ, "KATANAD_LOCK_DIR": str(tmp_path)}
+    os.environ["KATANAD_LOCK_DIR"] = str(tmp_path)
+    try:
+        with RobotLock("katana-locked"):
+            done = subprocess.run(
+                [sys.executable, "-m", "katanad", "run-campaign", str(plan_file), "--out", str(tmp_path / "c")],
+                capture_output=True, text=True, timeout=60, check=False, env=env,
+            )  # fmt: skip
+    finally:
+        del os.environ["KATANAD_LOCK_DIR"]
+    assert done.returncode == 1
+    assert f"in use by katanad pid {os.getpid()}" in done.stderr
+    assert not list((tmp_path / "c").glob("*.mcap"))  # nothing recorded, nothing moved
+
+
+def test_sigterm_mid_campaign_holds_finishes_the_recording_and_exits_0(tmp_path: Path) -> None:
+    plan_file = tmp_path / "plan.yaml"
+    doc = {
+        "robot": "katana-sigterm",
+        "bus": {"kind": "emulator", "truth": TRUTH, "speed": 0},
+        "motion": {"settle_s": 0},
+        "poses": {"count": 118},
+        "zenoh": {"enabled": False},
+    }
+    plan_file.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    directory = tmp_path / "c"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "katanad", "run-campaign", str(plan_file), "--out", str(directory)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            segment = directory / "campaign-001.mcap"
+            if segment.exists() and len(read_recording(segment).poses) >= 10:
+                break
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    recording = read_recording(directory / "campaign-001.mcap")
+    assert recording.truncated == []  # finished properly, footer and all
+    assert 10 <= len(recording.poses) < 118
+    assert recording.topic("/campaign/events")[-1]["kind"] == "interrupted"
+    assert "--resume" in err
+
+
+def test_unwritable_output_directory_is_refused_before_anything_moves(tmp_path: Path) -> None:
+    plan_file = tmp_path / "plan.yaml"
+    plan_file.write_text(
+        yaml.safe_dump({"robot": "katana-ro", "bus": {"kind": "emulator", "truth": TRUTH}}),
+        encoding="utf-8",
+    )
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    done = subprocess.run(
+        [sys.executable, "-m", "katanad", "run-campaign", str(plan_file), "--out", str(blocker / "c")],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert done.returncode == 2
+    assert "not writable" in done.stderr and "Traceback" not in done.stderr
