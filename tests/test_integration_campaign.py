@@ -152,3 +152,27 @@ def test_killed_campaign_resumes_to_the_same_pose_count(
     assert [p["pose_index"] for p in both.poses] == list(range(118))
     second = read_recording(directory / "campaign-002.mcap").topic("/campaign/poses")
     assert min(p["pose_index"] for p in second) >= len(cut.poses)  # done poses not measured again
+
+
+def test_params_read_write_and_restore(emulator: dict[str, Any], tmp_path: Path) -> None:
+    plan_file = write_plan(tmp_path / "plan.yaml", plan_doc(emulator))
+    backup = tmp_path / "backup.yaml"
+    read = run_cli("params", "read", "--plan", str(plan_file), "--out", str(backup))
+    assert read.returncode == 0, read.stderr
+    original = yaml.safe_load(backup.read_text())["parameters"]
+    changed = dict(original, theta2=original["theta2"] + 0.01)
+    new_file = tmp_path / "new.yaml"
+    new_file.write_text(yaml.safe_dump({"parameters": changed}), encoding="utf-8")
+    written = run_cli("params", "write", str(new_file), "--plan", str(plan_file))
+    assert written.returncode == 0, written.stderr
+    assert re.search(r"theta2\s+" + re.escape(f"{changed['theta2']:.6f}"), written.stdout)
+    restored = run_cli("params", "restore", str(backup), "--plan", str(plan_file))
+    assert restored.returncode == 0, restored.stderr
+    again = run_cli(
+        "params", "read", "--plan", str(plan_file), "--out", str(tmp_path / "again.yaml")
+    )
+    assert yaml.safe_load((tmp_path / "again.yaml").read_text())["parameters"] == original
+    incomplete = tmp_path / "incomplete.yaml"
+    incomplete.write_text(yaml.safe_dump({"parameters": {"theta2": 0.1}}), encoding="utf-8")
+    refused = run_cli("params", "write", str(incomplete), "--plan", str(plan_file))
+    assert refused.returncode == 2 and "missing alpha0" in refused.stderr

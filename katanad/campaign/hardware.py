@@ -68,6 +68,15 @@ def arm_settings(plan: Plan) -> ArmSettings:
     )
 
 
+def bus_config(plan: Plan) -> BusConfig:
+    """The python-can bus of a ``bus.kind: can`` plan."""
+    bus = plan["bus"]
+    options = {}
+    if bus["interface"] == "socketcand":
+        options = {"host": bus["host"] or "127.0.0.1", "port": bus["port"]}
+    return BusConfig(bus["interface"], bus["channel"], bus["bitrate"], options)
+
+
 def _tracker_client(plan: Plan, host: str, port: int) -> FrameSource:
     t = plan["tracker"]
     if t["protocol"] == "jsonl":
@@ -107,10 +116,7 @@ def connect(plan: Plan) -> Iterator[Hardware]:
             config = BusConfig("virtual", channel, bus["bitrate"])
             host, port = "127.0.0.1", emulated.port
         else:
-            options = {}
-            if bus["interface"] == "socketcand":
-                options = {"host": bus["host"] or "127.0.0.1", "port": bus["port"]}
-            config = BusConfig(bus["interface"], bus["channel"], bus["bitrate"], options)
+            config = bus_config(plan)
             host, port = tracker["host"], tracker["port"]
         arm = stack.enter_context(KatanaArm(config, arm_settings(plan)))
         client = _tracker_client(plan, host, port)
