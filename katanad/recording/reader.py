@@ -48,7 +48,9 @@ def _read_segment(path: Path, recording: Recording) -> None:
     complete = False
     try:
         with path.open("rb") as handle:
-            for record in StreamReader(handle, validate_crcs=True).records:
+            # No record can be longer than the file: a corrupted length must not allocate more.
+            limit = max(path.stat().st_size, 1)
+            for record in StreamReader(handle, validate_crcs=True, record_size_limit=limit).records:
                 if isinstance(record, Channel):
                     channels[record.id] = record.topic
                 elif isinstance(record, Message) and record.channel_id in channels:
