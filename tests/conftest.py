@@ -23,3 +23,16 @@ def simulated(table2_truth: FloatArray) -> tuple[Measurements, Measurements]:
     calibration, _ = simulate_measurements(cube_poses(118, seed=1).q_deg, table2_truth, rng)
     validation, _ = simulate_measurements(cube_poses(60, seed=2).q_deg, table2_truth, rng)
     return calibration, validation
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--skip-soak", action="store_true", help="leave out the soak test (CI runs it)"
+    )
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if config.getoption("--skip-soak"):
+        kept = [item for item in items if item.get_closest_marker("soak") is None]
+        config.hook.pytest_deselected(items=[item for item in items if item not in kept])
+        items[:] = kept
