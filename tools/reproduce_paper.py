@@ -29,6 +29,7 @@ from katanad.kinematics.model import (
     PARAMETER_NAMES,
     parameters_from_mapping,
 )
+from katanad.plots import plot_influence, plot_pose_errors
 from katanad.poses.iso9283 import cube_poses, largest_cube
 from katanad.report import calibration_report, error_table
 from katanad.simulation import simulate_measurements
@@ -56,30 +57,20 @@ def run(seed: int, passes: int) -> tuple[list[CalibrationResult], Measurements, 
 def plot(
     results: list[CalibrationResult], calibration: Measurements, validation: Measurements, out: Path
 ) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     out.mkdir(parents=True, exist_ok=True)
-    fig, ax = plt.subplots(figsize=(10, 4), layout="constrained")
     before = np.linalg.norm(residuals(validation, extend(parameters_from_mapping({}))), axis=1)
     order = np.argsort(before)
-    ax.plot(before[order], "k.-", label="before")
-    for r in results:
-        ax.plot(
-            np.linalg.norm(residuals(validation, r.vector), axis=1)[order], ".-", label=r.method
-        )
-    ax.set_xlabel("held-out pose (sorted by error before calibration)")
-    ax.set_ylabel("|dP|, mm")
-    ax.set_yscale("log")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    fig.savefig(out / "error_per_pose.png", dpi=110)
-    plt.close(fig)
-
-    from katanad.cli.influence import plot_influence
-
+    x = np.arange(len(order))
+    series = {"before": (x, before[order])}
+    series.update(
+        {
+            r.method: (x, np.linalg.norm(residuals(validation, r.vector), axis=1)[order])
+            for r in results
+        }
+    )
+    plot_pose_errors(
+        out / "error_per_pose.png", series, "held-out pose (sorted by error before calibration)"
+    )
     plot_influence(influence(calibration.q_deg), out / "influence.png", len(calibration))
     print(f"plots written to {out}/error_per_pose.png and {out}/influence.png")
 

@@ -13,6 +13,7 @@ from katanad.calibration.influence import influence
 from katanad.calibration.problem import Measurements, extend, residuals
 from katanad.kinematics.model import FloatArray, parameters_to_mapping
 from katanad.plan import Plan
+from katanad.plots import plot_influence, plot_pose_errors
 from katanad.report import calibration_report
 
 if TYPE_CHECKING:
@@ -79,26 +80,19 @@ def _plots(
     before: FloatArray,
     after: FloatArray,
 ) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from katanad.cli.influence import plot_influence
-
     plot_influence(influence(data.q_deg, before), directory / "influence.png", len(data))
-    fig, ax = plt.subplots(figsize=(10, 4), layout="constrained")
     held = np.array(split) == "valid"
+    x = np.arange(len(data))
     e0 = np.linalg.norm(residuals(data, extend(before)), axis=1)
     e1 = np.linalg.norm(residuals(data, after), axis=1)
-    x = np.arange(len(data))
-    ax.plot(x, e0, "k.", label="before")
-    ax.plot(x[~held], e1[~held], ".", color="#4c72b0", label="after (calibration poses)")
-    ax.plot(x[held], e1[held], "o", color="#c44e52", mfc="none", label="after (held out)")
-    ax.set_xlabel("pose (measuring order)")
-    ax.set_ylabel("|dP|, mm")
-    ax.set_yscale("log")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    fig.savefig(directory / "errors.png", dpi=110)
-    plt.close(fig)
+    series = {
+        "before": (x, e0),
+        "after (calibration poses)": (x[~held], e1[~held]),
+        "after (held out)": (x[held], e1[held]),
+    }
+    styles = {
+        "before": {"marker": ".", "linestyle": "none", "color": "black"},
+        "after (calibration poses)": {"marker": ".", "linestyle": "none", "color": "#4c72b0"},
+        "after (held out)": {"marker": "o", "linestyle": "none", "color": "#c44e52", "mfc": "none"},
+    }
+    plot_pose_errors(directory / "errors.png", series, "pose (measuring order)", styles)

@@ -6,9 +6,10 @@ import argparse
 import json
 from pathlib import Path
 
-from katanad.calibration.influence import Influence, influence
+from katanad.calibration.influence import influence
 from katanad.interchange.csv import read_joint_angles
 from katanad.kinematics.model import PARAMETER_NAMES
+from katanad.plots import plot_influence
 from katanad.poses.iso9283 import cube_poses
 
 
@@ -22,26 +23,6 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("--plot", type=Path, help="write the bar chart (PNG)")
     p.set_defaults(handler=run)
-
-
-def plot_influence(result: Influence, path: Path, poses: int) -> None:
-    """Figure 3: mean influence per parameter as bars, the maximum as a marker."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(11, 4.5), layout="constrained")
-    x = range(len(PARAMETER_NAMES))
-    ax.bar(x, result.mean_mm, color="#4c72b0", label="mean")
-    ax.plot(x, result.max_mm, "_", color="#c44e52", markersize=14, markeredgewidth=2, label="max")
-    ax.set_xticks(list(x), PARAMETER_NAMES, rotation=60)
-    ax.set_ylabel("tool displacement, mm")
-    ax.set_title(f"Influence of +0.05 deg / +0.1 mm per parameter over {poses} poses")
-    ax.legend()
-    ax.grid(axis="y", alpha=0.3)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def run(args: argparse.Namespace) -> int:
