@@ -171,6 +171,7 @@ def test_params_read_write_and_restore(emulator: dict[str, Any], tmp_path: Path)
     again = run_cli(
         "params", "read", "--plan", str(plan_file), "--out", str(tmp_path / "again.yaml")
     )
+    assert again.returncode == 0, again.stderr
     assert yaml.safe_load((tmp_path / "again.yaml").read_text())["parameters"] == original
     incomplete = tmp_path / "incomplete.yaml"
     incomplete.write_text(yaml.safe_dump({"parameters": {"theta2": 0.1}}), encoding="utf-8")
