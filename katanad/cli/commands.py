@@ -4,6 +4,18 @@ from __future__ import annotations
 
 from types import ModuleType
 
-from katanad.cli import calibrate, emulate, export, influence, params, poses, run_campaign, watch
+from katanad.cli import (
+    abort,
+    calibrate,
+    emulate,
+    export,
+    influence,
+    params,
+    poses,
+    run_campaign,
+    serve,
+    watch,
+)
 
 ALL: list[ModuleType] = [run_campaign, calibrate, emulate, export, influence, params, poses, watch]
+ALL += [serve, abort]

@@ -1,4 +1,8 @@
-"""``katanad run-campaign PLAN.yaml [--out DIR] [--resume DIR]``: one campaign, in-process."""
+"""``katanad run-campaign PLAN.yaml [--out DIR] [--resume DIR]``: one campaign, in-process.
+
+``--daemon [--connect EP] [--robot ID]``: submit the plan to a running ``katanad serve`` instead
+and follow the campaign there until it ends.
+"""
 
 from __future__ import annotations
 
@@ -11,10 +15,13 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+import yaml
+
 from katanad.campaign.runner import Campaign
 from katanad.cli.watch import progress_line
 from katanad.errors import EXIT_FAULT, EXIT_OK, InputError
 from katanad.plan import load_plan
+from katanad.service.client import ServiceClient, follow_campaign
 from katanad.telemetry import CampaignTelemetry, open_session
 
 
@@ -25,6 +32,24 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--out", type=Path, help="campaign directory (default: output.directory/<robot>-<time>)"
     )
     p.add_argument("--resume", type=Path, metavar="DIR", help="continue the campaign in DIR")
+    p.add_argument(
+        "--daemon",
+        action="store_true",
+        help="submit the plan to a running `katanad serve` and follow the campaign there",
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        metavar="EP",
+        help="with --daemon: the service's zenoh endpoint (default tcp/127.0.0.1:7447)",
+    )
+    p.add_argument(
+        "--zenoh-config",
+        type=Path,
+        metavar="FILE",
+        help="Zenoh JSON5 config for TLS / access control (docs/LAB.md)",
+    )
+    p.add_argument("--robot", help="with --daemon: the service's robot id (default: the plan's)")
     p.set_defaults(handler=run)
 
 
@@ -45,6 +70,10 @@ class _Terminal:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.daemon:
+        return _run_on_service(args)
+    if args.connect or args.robot or args.zenoh_config:
+        raise InputError("--connect, --robot and --zenoh-config go with --daemon")
     plan = load_plan(args.plan)
     if args.resume is not None:
         if not args.resume.is_dir():
@@ -109,4 +138,58 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"resume with: katanad run-campaign {args.plan} --resume {directory}", file=sys.stderr
         )
+    return EXIT_FAULT
+
+
+def _run_on_service(args: argparse.Namespace) -> int:
+    """``--daemon``: the plan is validated here (the same errors, exit 2, nothing sent), then
+    by the service, which runs it on its own bus and tracker under its data directory."""
+    if args.out is not None or args.resume is not None:
+        raise InputError(
+            "--out and --resume are not for --daemon: the service keeps campaigns under its data directory"
+        )
+    plan = load_plan(args.plan)
+    doc = yaml.safe_load(args.plan.read_text(encoding="utf-8")) or {}
+    if plan["poses"]["file"]:  # resolved against the plan's folder, as load_plan does
+        doc["poses"]["file"] = plan["poses"]["file"]
+    robot = args.robot or plan.robot
+    with ServiceClient(robot, args.connect, args.zenoh_config) as client:
+        client.follow()  # before the start: no progress message is missed
+        reply = client.query("control/start", yaml.safe_dump(doc, sort_keys=False))
+        if not reply.get("ok"):
+            print(f"katanad run-campaign: {reply.get('error')}", file=sys.stderr)
+            return int(reply.get("exit_code", EXIT_FAULT))
+        campaign_id = reply["campaign_id"]
+        print(f"campaign {campaign_id} started on the {robot} service", flush=True)
+        for note in reply.get("notes", []):
+            print(f"  {note}", flush=True)
+        terminal = _Terminal()
+
+        def show(topic: str, payload: dict[str, Any]) -> None:
+            if topic.endswith("/events"):
+                where = (
+                    "" if payload.get("pose_index") is None else f" (pose {payload['pose_index']})"
+                )
+                print(f"{payload.get('kind')}: {payload.get('message')}{where}", flush=True)
+            else:
+                terminal(payload)
+
+        try:
+            last = follow_campaign(client, campaign_id, show)
+        except KeyboardInterrupt:
+            print(
+                f"\nkatanad run-campaign: stopped following; campaign {campaign_id} goes on in "
+                f"the service (katanad abort --robot {robot} stops it)",
+                file=sys.stderr,
+            )
+            return EXIT_FAULT
+    status = last.get("status", "ended")
+    print(
+        f"campaign {campaign_id}: {status}, {last.get('poses_measured')}/{last.get('poses_planned')} "
+        f"poses; written to the arm: {'yes' if last.get('written') else 'no'}; "
+        f"directory: {last.get('directory')}"
+    )
+    if status == "done":
+        return EXIT_OK
+    print(f"katanad run-campaign: {status}: {last.get('message')}", file=sys.stderr)
     return EXIT_FAULT

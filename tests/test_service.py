@@ -1,0 +1,751 @@
+"""`katanad serve` as a real subprocess against the in-process emulator, seen from outside: the
+systemd notify protocol on a unix datagram socket the test binds, and a Zenoh client in the
+test (loopback, scouting off) for liveliness, status, campaign start, progress, refusal, abort
+and SIGTERM. `katanad run-campaign --daemon` and `katanad abort` are run as the client side."""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import pytest
+import yaml
+import zenoh
+from netutil import free_port
+
+from katanad import __version__
+from katanad.errors import InputError
+from katanad.plan import validate
+from katanad.recording.reader import read_recording
+from katanad.recording.writer import schema_text
+from katanad.service.config import load_config
+from katanad.service.config import validate as validate_config
+from katanad.telemetry import session_config
+
+ROOT = Path(__file__).resolve().parents[1]
+ROBOT = "katana-svc"
+VENV_KATANAD = Path(sys.executable).parent / "katanad"
+
+
+def schema(name: str) -> dict[str, Any]:
+    loaded: dict[str, Any] = json.loads(schema_text(name))
+    return loaded
+
+
+# -- the service process and its notify socket ----------------------------------------------
+
+
+@dataclass
+class Notifications:
+    """Datagrams received on the fake NOTIFY_SOCKET, with their arrival time."""
+
+    sock: socket.socket
+    received: list[tuple[float, str]] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def run(self) -> None:
+        while True:
+            try:
+                data = self.sock.recv(4096)
+            except OSError:
+                return
+            with self.lock:
+                self.received.append((time.monotonic(), data.decode()))
+
+    def lines(self, since: float = 0.0) -> list[tuple[float, str]]:
+        with self.lock:
+            return [
+                (t, line)
+                for t, message in self.received
+                if t >= since
+                for line in message.split("\n")
+            ]
+
+    def wait_for(self, assignment: str, timeout_s: float = 30.0) -> float:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for t, line in self.lines():
+                if line == assignment or line.startswith(assignment):
+                    return t
+            time.sleep(0.05)
+        raise AssertionError(f"no {assignment} in {self.lines()}")
+
+
+@dataclass
+class Service:
+    proc: subprocess.Popen[str]
+    endpoint: str
+    data: Path
+    notify: Notifications
+    log: Path
+    config: Path
+
+    def log_text(self) -> str:
+        return self.log.read_text(encoding="utf-8", errors="replace")
+
+
+def start_service(
+    workdir: Path,
+    robot: str = ROBOT,
+    control: bool = True,
+    scheme: str = "tcp",
+    zenoh_file: str | None = None,
+) -> Service:
+    port = free_port()
+    endpoint = f"{scheme}/127.0.0.1:{port}"
+    data = workdir / "data"
+    config = workdir / "katanad.yaml"
+    config.write_text(
+        yaml.safe_dump(
+            {
+                "robot": robot,
+                # Heartbeats at 300 ms: a loaded 2-core CI machine must not make a node "lost".
+                "bus": {"kind": "emulator", "speed": 0, "heartbeat_ms": 300},
+                "tracker": {"protocol": "ndi"},
+                "zenoh": {
+                    "listen": [endpoint],
+                    "multicast_scouting": False,
+                    "config_file": zenoh_file,
+                },
+                "service": {
+                    "data_directory": str(data),
+                    "joint_state_hz": 10,
+                    "tracker_pose_hz": 5,
+                    "shutdown_grace_s": 7,
+                },
+                "control": {"enabled": control},
+            }
+        ),
+        encoding="utf-8",
+    )
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock_path = workdir / "notify.sock"
+    sock.bind(str(sock_path))
+    notify = Notifications(sock)
+    threading.Thread(target=notify.run, daemon=True).start()
+    env = dict(os.environ)
+    env.update(
+        NOTIFY_SOCKET=str(sock_path),
+        WATCHDOG_USEC="1000000",  # pings expected every 0.5 s
+        KATANAD_LOCK_DIR=str(workdir),
+    )
+    env.pop("WATCHDOG_PID", None)
+    env.pop("JOURNAL_STREAM", None)
+    log = workdir / "serve.log"
+    with log.open("w") as out:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "katanad", "serve", "--config", str(config)],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            env=env,
+            cwd=workdir,
+            text=True,
+        )
+    service = Service(proc, endpoint, data, notify, log, config)
+    try:
+        notify.wait_for("READY=1", 60)
+    except AssertionError:
+        proc.kill()
+        raise AssertionError(service.log_text()) from None
+    return service
+
+
+def stop_service(service: Service) -> None:
+    if service.proc.poll() is None:
+        service.proc.send_signal(signal.SIGTERM)
+        try:
+            service.proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            service.proc.kill()
+            service.proc.wait()
+    service.notify.sock.close()
+
+
+@pytest.fixture(scope="module")
+def workdir() -> Iterator[Path]:
+    # Short, so the notify socket's path stays well under the 108-byte sun_path limit.
+    path = Path(tempfile.mkdtemp(prefix="katanad-svc-"))
+    try:
+        yield path
+    finally:
+        shutil.rmtree(path, ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def service(workdir: Path) -> Iterator[Service]:
+    started = start_service(workdir)
+    try:
+        yield started
+    finally:
+        stop_service(started)
+
+
+@pytest.fixture(scope="module")
+def session(service: Service) -> Iterator[zenoh.Session]:
+    s = zenoh.open(session_config(connect=[service.endpoint], multicast_scouting=False))
+    try:
+        yield s
+    finally:
+        s.close()  # type: ignore[no-untyped-call]
+
+
+# -- a Zenoh client ---------------------------------------------------------------------------
+
+
+def ask(session: zenoh.Session, suffix: str, payload: str | None = None) -> Any:
+    """The JSON reply of katana/<robot>/<suffix>; retried while the peers find each other."""
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline:
+        for reply in session.get(f"katana/{ROBOT}/{suffix}", payload=payload, timeout=5):
+            assert reply.ok is not None, reply.err
+            return json.loads(reply.ok.payload.to_bytes())
+        time.sleep(0.2)
+    raise AssertionError(f"no reply on {suffix}")
+
+
+class Inbox:
+    """Everything published under katana/<robot>/**, by key."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.messages: queue.Queue[tuple[str, dict[str, Any]]] = queue.Queue()
+        self.subscriber = session.declare_subscriber(f"katana/{ROBOT}/**", self._receive)
+
+    def _receive(self, sample: zenoh.Sample) -> None:
+        self.messages.put((str(sample.key_expr), json.loads(sample.payload.to_bytes())))
+
+    def until(self, want: Any, timeout_s: float = 60.0) -> list[tuple[str, dict[str, Any]]]:
+        """Messages up to and including the first for which ``want(key, payload)`` holds."""
+        seen = []
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                item = self.messages.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            seen.append(item)
+            if want(*item):
+                return seen
+        raise AssertionError(f"timed out; last messages: {seen[-5:]}")
+
+    def close(self) -> None:
+        self.subscriber.undeclare()  # type: ignore[no-untyped-call]
+
+
+def plan_text(settle_s: float = 0.0, **extra: Any) -> str:
+    doc: dict[str, Any] = {
+        "robot": ROBOT,
+        "poses": {"count": 30, "seed": 5},
+        "motion": {"settle_s": settle_s},
+        "sampling": {"frames": 10, "min_frames": 8},
+        "verification": {"count": 5},
+    }
+    doc.update(extra)
+    return yaml.safe_dump(doc)
+
+
+def progress_of(campaign_id: str, phases: tuple[str, ...] | None = None, pose: int = 0) -> Any:
+    def want(key: str, payload: dict[str, Any]) -> bool:
+        return (
+            key.endswith("/campaign/progress")
+            and payload.get("campaign_id") == campaign_id
+            and (phases is None or payload["phase"] in phases)
+            and payload["pose"] >= pose
+        )
+
+    return want
+
+
+def wait_idle(session: zenoh.Session, timeout_s: float = 20.0) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        status: dict[str, Any] = ask(session, "status")
+        if not status["campaign"]["running"]:
+            return status
+        time.sleep(0.1)
+    raise AssertionError("the campaign did not end")
+
+
+# -- the tests --------------------------------------------------------------------------------
+
+
+def test_notify_ready_status_and_watchdog_cadence(service: Service) -> None:
+    lines = [line for _, line in service.notify.lines()]
+    ready = lines.index("READY=1")
+    assert any(line.startswith("STATUS=connecting") for line in lines[:ready])
+    assert any(line.startswith("STATUS=idle") for line in lines[ready:])
+    assert f"MAINPID={service.proc.pid}" in lines
+    window_start = time.monotonic()
+    time.sleep(3.0)
+    pings = [t for t, line in service.notify.lines(window_start) if line == "WATCHDOG=1"]
+    # WATCHDOG_USEC=1 s: every ~0.5 s. Several in 3 s, and not a ping per loop tick.
+    assert 3 <= len(pings) <= 12, pings
+
+
+def test_liveliness_status_and_periodic_publishers(
+    service: Service, session: zenoh.Session
+) -> None:
+    status = ask(session, "status")
+    jsonschema.validate(status, schema("katanad.ServiceStatus"))
+    assert status["robot"] == ROBOT
+    assert status["software"] == {"name": "katanad", "version": __version__}
+    assert status["state"] == "idle"
+    assert status["bus"]["connected_nodes"] == [1, 2, 3, 4, 5, 6]
+    assert all(0 <= n["heartbeat_age_s"] < 1.0 for n in status["bus"]["nodes"])
+    assert status["tracker"]["state"] == "ok" and status["tracker"]["valid"]
+    assert status["campaign"] == {"running": False, "id": None, "last": None}
+    assert status["control"] == {"enabled": True}
+    assert isinstance(status["calibration"]["stamp"], int)
+    assert status["arm"]["moving"] is False
+
+    tokens = [
+        str(r.ok.key_expr)
+        for r in session.liveliness().get(f"katana/{ROBOT}/alive", timeout=5)
+        if r.ok is not None
+    ]
+    assert tokens == [f"katana/{ROBOT}/alive"]
+
+    inbox = Inbox(session)
+    try:
+        joints: list[dict[str, Any]] = []
+        poses: list[dict[str, Any]] = []
+        deadline = time.monotonic() + 10
+        while (len(joints) < 5 or len(poses) < 2) and time.monotonic() < deadline:
+            try:
+                key, payload = inbox.messages.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            if key.endswith("/state/joints"):
+                joints.append(payload)
+            elif key.endswith("/tracker/pose"):
+                poses.append(payload)
+    finally:
+        inbox.close()
+    assert len(joints) >= 5 and len(poses) >= 2
+    for payload in joints:
+        jsonschema.validate(payload, schema("katanad.JointState"))
+    for payload in poses:
+        jsonschema.validate(payload, schema("katanad.TrackerFrame"))
+    assert poses[-1]["valid"] and len(poses[-1]["pose"]["position_mm"]) == 3
+
+
+def test_start_refuses_bad_plans_with_the_cli_texts(
+    service: Service, session: zenoh.Session
+) -> None:
+    bad = {"robot": ROBOT, "poses": {"count": 3}}
+    with pytest.raises(InputError) as cli_error:
+        validate(bad, "plan")
+    reply = ask(session, "control/start", yaml.safe_dump(bad))
+    jsonschema.validate(reply, schema("katanad.ControlReply"))
+    assert reply == {"ok": False, "error": str(cli_error.value), "exit_code": 2}
+    assert "poses.count: expected an integer >= 20, got 3" in reply["error"]
+
+    reply = ask(session, "control/start", "poses: [unclosed")
+    assert not reply["ok"] and reply["error"].startswith("plan: not valid YAML")
+
+    reply = ask(session, "control/start", plan_text(robot="katana-other"))
+    assert not reply["ok"] and reply["exit_code"] == 2
+    assert 'robot: "katana-other" is not this service\'s robot' in reply["error"]
+
+    for outside in ("/etc/katanad", "../../escape"):
+        reply = ask(session, "control/start", plan_text(output={"directory": outside}))
+        assert not reply["ok"], reply
+        assert reply["error"].startswith("plan: output.directory:")
+        assert "leaves the service's data directory" in reply["error"]
+
+    reply = ask(session, "control/abort")
+    assert reply == {"ok": False, "error": "no campaign is running", "exit_code": 1}
+    assert ask(session, "status")["campaign"]["last"] is None  # nothing was started
+
+
+def test_campaign_over_the_cli_to_completion(
+    service: Service, session: zenoh.Session, workdir: Path
+) -> None:
+    plan = workdir / "plan.yaml"
+    plan.write_text(
+        plan_text(bus={"kind": "can", "interface": "socketcan", "channel": "can9"}),
+        encoding="utf-8",
+    )
+    inbox = Inbox(session)
+    try:
+        client = subprocess.run(
+            [
+                str(VENV_KATANAD),
+                "run-campaign",
+                str(plan),
+                "--daemon",
+                "--connect",
+                service.endpoint,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=90,
+        )
+        assert client.returncode == 0, client.stdout + client.stderr + service.log_text()
+        first = client.stdout.splitlines()[0]
+        assert first.startswith("campaign ") and first.endswith(f"started on the {ROBOT} service")
+        campaign_id = first.split()[1]
+        # The test's own subscriber saw the same campaign from start to done.
+        seen = inbox.until(progress_of(campaign_id, ("done",)))
+    finally:
+        inbox.close()
+    phases = [
+        p["phase"] for k, p in seen if k.endswith("/progress") and p["campaign_id"] == campaign_id
+    ]
+    assert phases[0] == "acquiring" and phases[-1] == "done"
+    assert {"calibrating", "verifying"} <= set(phases)
+    for key, payload in seen:
+        if key.endswith("/campaign/progress"):
+            jsonschema.validate(payload, schema("katanad.CampaignProgress"))
+    assert "bus: the service's own settings are used" in client.stdout  # the plan's can9 ignored
+    assert "30/30 poses  done" in client.stdout
+    assert f"campaign {campaign_id}: done, 30/30 poses" in client.stdout
+
+    directory = service.data / "out" / "campaigns" / campaign_id
+    assert (directory / "report.md").is_file() and (directory / "result.json").is_file()
+    recording = read_recording(*sorted(directory.glob("campaign-*.mcap")))
+    assert not recording.truncated and len(recording.poses) == 30
+
+    status = wait_idle(session)
+    assert status["campaign"]["last"]["id"] == campaign_id
+    assert status["campaign"]["last"]["status"] == "done"
+    statuses = [line for _, line in service.notify.lines() if line.startswith("STATUS=")]
+    assert f"STATUS=campaign {campaign_id}: acquiring" in statuses
+    assert f"STATUS=idle; campaign {campaign_id}: done" in statuses
+
+
+def test_cli_daemon_refuses_a_bad_plan_like_the_cli(service: Service, workdir: Path) -> None:
+    bad = workdir / "bad.yaml"
+    bad.write_text("poses:\n  count: 3\n", encoding="utf-8")
+    runs = [
+        subprocess.run(
+            [str(VENV_KATANAD), "run-campaign", str(bad), *extra],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        for extra in (["--daemon", "--connect", service.endpoint], [])
+    ]
+    assert [r.returncode for r in runs] == [2, 2]
+    assert runs[0].stderr == runs[1].stderr
+    assert "poses.count: expected an integer >= 20, got 3" in runs[0].stderr
+
+
+def test_second_start_refused_then_abort_holds_the_arm(
+    service: Service, session: zenoh.Session
+) -> None:
+    inbox = Inbox(session)
+    try:
+        reply = ask(session, "control/start", plan_text(settle_s=0.15))
+        jsonschema.validate(reply, schema("katanad.ControlReply"))
+        assert reply["ok"], reply
+        campaign_id = reply["campaign_id"]
+        inbox.until(progress_of(campaign_id, ("acquiring",), pose=2))
+
+        second = ask(session, "control/start", plan_text())
+        jsonschema.validate(second, schema("katanad.ControlReply"))
+        assert second["ok"] is False and second["campaign_id"] == campaign_id
+        assert f"campaign {campaign_id} is running" in second["error"]
+        status = ask(session, "status")
+        assert status["state"] == "campaign" and status["campaign"]["id"] == campaign_id
+
+        abort = subprocess.run(
+            [str(VENV_KATANAD), "abort", "--robot", ROBOT, "--connect", service.endpoint],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert abort.returncode == 0, abort.stdout + abort.stderr
+        assert f"campaign {campaign_id}: stopping after the pose in progress" in abort.stdout
+        assert f"campaign {campaign_id}: interrupted" in abort.stdout
+        seen = inbox.until(progress_of(campaign_id, ("interrupted",)), timeout_s=5)
+    finally:
+        inbox.close()
+    last_pose = seen[-1][1]["pose"]
+    assert 2 <= last_pose < 30
+
+    status = wait_idle(session)
+    last = status["campaign"]["last"]
+    assert last["id"] == campaign_id and last["status"] == "interrupted" and last["aborted"]
+    # The arm holds: quick stop active on every joint, not moving, standing still.
+    time.sleep(0.3)
+    first = ask(session, "status")["arm"]
+    time.sleep(0.5)
+    again = ask(session, "status")["arm"]
+    assert first["quick_stop"] and again["quick_stop"]
+    assert not first["moving"] and not again["moving"]
+    assert first["encoder"] == again["encoder"]
+
+    directory = Path(last["directory"])
+    recording = read_recording(*sorted(directory.glob("campaign-*.mcap")))
+    assert not recording.truncated  # closed properly: footer written
+    assert len(recording.poses) == last["poses_measured"] >= 2
+    assert [e["kind"] for e in recording.topic("/campaign/events")][-1] == "interrupted"
+
+
+def test_control_keys_absent_when_not_enabled(workdir: Path) -> None:
+    robot = "katana-svc-ro"
+    quiet_dir = workdir / "readonly"
+    quiet_dir.mkdir()
+    quiet = start_service(quiet_dir, robot=robot, control=False)
+    try:
+        s = zenoh.open(session_config(connect=[quiet.endpoint], multicast_scouting=False))
+        try:
+            deadline = time.monotonic() + 15
+            status = None
+            while status is None and time.monotonic() < deadline:
+                for reply in s.get(f"katana/{robot}/status", timeout=5):
+                    status = json.loads(reply.ok.payload.to_bytes())  # type: ignore[union-attr]
+            assert status is not None and status["control"] == {"enabled": False}
+            for suffix in ("control/start", "control/abort"):
+                replies = list(s.get(f"katana/{robot}/{suffix}", payload=plan_text(), timeout=2))
+                assert replies == []
+        finally:
+            s.close()  # type: ignore[no-untyped-call]
+    finally:
+        stop_service(quiet)
+    assert quiet.proc.returncode == 0
+    assert not (quiet_dir / "data" / "out").exists()
+
+
+def test_sigterm_mid_campaign_exits_cleanly_with_a_readable_recording(
+    service: Service, session: zenoh.Session
+) -> None:
+    inbox = Inbox(session)
+    try:
+        reply = ask(session, "control/start", plan_text(settle_s=0.15))
+        assert reply["ok"], reply
+        campaign_id = reply["campaign_id"]
+        inbox.until(progress_of(campaign_id, ("acquiring",), pose=2))
+        sent = time.monotonic()
+        service.proc.send_signal(signal.SIGTERM)
+        code = service.proc.wait(timeout=10)
+        took = time.monotonic() - sent
+        seen = inbox.until(progress_of(campaign_id, ("interrupted",)), timeout_s=5)
+    finally:
+        inbox.close()
+    assert code == 0, service.log_text()
+    assert took < 10
+    assert service.notify.wait_for("STOPPING=1", 1) >= sent
+    assert 2 <= seen[-1][1]["pose"] < 30
+
+    directory = Path(reply["directory"])
+    recording = read_recording(*sorted(directory.glob("campaign-*.mcap")))
+    assert not recording.truncated
+    assert len(recording.poses) >= 2
+    assert [e["kind"] for e in recording.topic("/campaign/events")][-1] == "interrupted"
+    log = service.log_text()
+    assert "stopping (SIGTERM)" in log and "arm holding" in log and "Traceback" not in log
+    # The liveliness token went with the service.
+    alive = [r for r in session.liveliness().get(f"katana/{ROBOT}/alive", timeout=2) if r.ok]
+    assert alive == []
+
+
+# -- config and unit --------------------------------------------------------------------------
+
+
+def test_shipped_configs_validate() -> None:
+    lab = load_config(ROOT / "config" / "katanad.yaml")
+    assert lab["bus"]["kind"] == "can" and not lab.control_enabled
+    assert lab["zenoh"]["listen"] == ["tcp/127.0.0.1:7447"]
+    assert not lab["zenoh"]["multicast_scouting"]
+    assert str(lab.data_directory) == "/var/lib/katanad"
+    emu = load_config(ROOT / "config" / "katanad-emulator.yaml")
+    assert emu.robot == "katana-emu" and emu["bus"]["kind"] == "emulator"
+    assert emu["zenoh"]["listen"] == ["tcp/127.0.0.1:7447"] and emu.control_enabled
+
+
+@pytest.mark.parametrize(
+    ("doc", "message"),
+    [
+        (
+            {"service": {"joint_state_hz": 0}},
+            "cfg: service.joint_state_hz: expected a number > 0, got 0",
+        ),
+        ({"control": {"enable": True}}, "cfg: control.enable: unknown key (known: enabled)"),
+        ({"poses": {}}, "cfg: poses: unknown key"),
+        ({"bus": {"kind": "serial"}}, 'cfg: bus.kind: expected one of emulator, can, got "serial"'),
+        (
+            {"zenoh": {"listen": "tcp/0.0.0.0:7447"}},
+            "cfg: zenoh.listen: expected a list of zenoh endpoints",
+        ),
+    ],
+)
+def test_config_errors_name_the_key(doc: dict[str, Any], message: str) -> None:
+    with pytest.raises(InputError) as error:
+        validate_config(doc, "cfg")
+    assert str(error.value).startswith(message)
+
+
+def test_serve_with_a_bad_config_exits_2(tmp_path: Path) -> None:
+    config = tmp_path / "bad.yaml"
+    config.write_text("service:\n  tracker_pose_hz: fast\n", encoding="utf-8")
+    run = subprocess.run(
+        [str(VENV_KATANAD), "serve", "--config", str(config)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert run.returncode == 2
+    assert run.stderr.strip() == (
+        f'katanad serve: {config}: service.tracker_pose_hz: expected a number >= 0, got "fast"'
+    )
+
+
+def test_systemd_unit_verifies(tmp_path: Path) -> None:
+    unit = (ROOT / "config" / "systemd" / "katanad.service").read_text(encoding="utf-8")
+    for line in (
+        "Type=notify",
+        "WatchdogSec=10",
+        "Restart=on-failure",
+        "User=katanad",
+        "ProtectSystem=strict",
+        "ReadWritePaths=/var/lib/katanad",
+        "NoNewPrivileges=true",
+        "ExecStart=/opt/katanad/.venv/bin/katanad serve --config /etc/katanad/katanad.yaml",
+    ):
+        assert line in unit.splitlines()
+    analyze = shutil.which("systemd-analyze")
+    assert analyze is not None, "systemd-analyze is installed on this machine"
+    # /opt/katanad is not installed here, and verify refuses an ExecStart binary that does not
+    # exist: check a copy that runs this checkout's katanad instead; everything else is as shipped.
+    copy = tmp_path / "katanad.service"
+    copy.write_text(
+        unit.replace("/opt/katanad/.venv/bin/katanad", str(VENV_KATANAD)), encoding="utf-8"
+    )
+    verify = subprocess.run(
+        [analyze, "verify", str(copy)], capture_output=True, text=True, timeout=60
+    )
+    assert verify.returncode == 0, verify.stdout + verify.stderr
+    assert "katanad.service" not in verify.stderr, verify.stderr  # no warnings about the unit
+
+
+# -- opening the service to a lab: the docs' TLS + access-control recipe ----------------------
+
+
+def openssl(*args: str, cwd: Path) -> None:
+    subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True, timeout=60)
+
+
+def make_certificates(directory: Path) -> None:
+    """A CA, a server certificate for 127.0.0.1, and client certificates operator and viewer."""
+    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    openssl("req", "-x509", *ec, "-keyout", "ca-key.pem", "-out", "ca.pem", "-days", "2",
+            "-subj", "/CN=test CA", cwd=directory)  # fmt: skip
+    (directory / "server.ext").write_text("subjectAltName=IP:127.0.0.1\n")
+    (directory / "client.ext").write_text("extendedKeyUsage=clientAuth\n")
+    for name, ext in (
+        ("server", "server.ext"),
+        ("operator", "client.ext"),
+        ("viewer", "client.ext"),
+    ):
+        openssl("req", *ec, "-keyout", f"{name}-key.pem", "-out", f"{name}.csr",
+                "-subj", f"/CN={name}", cwd=directory)  # fmt: skip
+        openssl("x509", "-req", "-in", f"{name}.csr", "-CA", "ca.pem", "-CAkey", "ca-key.pem",
+                "-CAcreateserial", "-out", f"{name}-cert.pem", "-days", "2", "-extfile", ext,
+                cwd=directory)  # fmt: skip
+
+
+def client_session(endpoint: str, config_file: Path | None) -> zenoh.Session:
+    from katanad.service.config import open_zenoh
+
+    return open_zenoh(
+        {
+            "mode": "peer",
+            "listen": [],
+            "connect": [endpoint],
+            "multicast_scouting": False,
+            "config_file": None if config_file is None else str(config_file),
+        }
+    )
+
+
+def test_tls_and_access_control_as_documented(workdir: Path) -> None:
+    lab = workdir / "lab"
+    tls = lab / "tls"
+    tls.mkdir(parents=True)
+    make_certificates(tls)
+    docs = (ROOT / "docs" / "LAB.md").read_text(encoding="utf-8")
+    service_json5 = docs.split("```json5\n")[1].split("```")[0]
+    assert "access_control" in service_json5 and "enable_mtls: true" in service_json5
+    (lab / "zenoh-lab.json5").write_text(
+        service_json5.replace("/etc/katanad/tls/", f"{tls}/"), encoding="utf-8"
+    )
+    for who in ("operator", "viewer"):
+        (lab / f"{who}.json5").write_text(
+            json.dumps(
+                {
+                    "transport": {
+                        "link": {
+                            "tls": {
+                                "root_ca_certificate": str(tls / "ca.pem"),
+                                "enable_mtls": True,
+                                "connect_private_key": str(tls / f"{who}-key.pem"),
+                                "connect_certificate": str(tls / f"{who}-cert.pem"),
+                            }
+                        }
+                    }
+                }
+            ),
+            encoding="utf-8",
+        )
+    robot = "katana-svc-tls"
+    served = start_service(lab, robot=robot, scheme="tls", zenoh_file="zenoh-lab.json5")
+    try:
+
+        def answers(who: str | None, suffix: str, timeout_s: float) -> list[Any]:
+            s = client_session(served.endpoint, None if who is None else lab / f"{who}.json5")
+            try:
+                replies: list[Any] = []
+                deadline = time.monotonic() + timeout_s
+                while not replies and time.monotonic() < deadline:
+                    replies = [
+                        json.loads(r.ok.payload.to_bytes())
+                        for r in s.get(f"katana/{robot}/{suffix}", timeout=1.5)
+                        if r.ok is not None
+                    ]
+                return replies
+            finally:
+                s.close()  # type: ignore[no-untyped-call]
+
+        # An operator may watch and control.
+        assert answers("operator", "status", 15)[0]["robot"] == robot
+        assert answers("operator", "control/abort", 10) == [
+            {"ok": False, "error": "no campaign is running", "exit_code": 1}
+        ]
+        # A viewer may watch, and its control queries get no answer.
+        assert answers("viewer", "status", 15)[0]["control"] == {"enabled": True}
+        assert answers("viewer", "control/abort", 3) == []
+        # Without a lab certificate nothing gets through.
+        assert answers(None, "status", 3) == []
+    finally:
+        stop_service(served)
+    assert served.proc.returncode == 0, served.log_text()
+
+
+def test_lab_doc_lists_every_config_key() -> None:
+    from katanad.service.config import reference
+
+    assert reference() in (ROOT / "docs" / "LAB.md").read_text(encoding="utf-8")
+
+
+def test_a_bad_zenoh_config_file_is_refused_naming_the_key(tmp_path: Path) -> None:
+    (tmp_path / "z.json5").write_text("{ transport: [", encoding="utf-8")
+    config = tmp_path / "katanad.yaml"
+    config.write_text("zenoh:\n  config_file: z.json5\n", encoding="utf-8")
+    with pytest.raises(InputError) as error:
+        load_config(config)
+    assert str(error.value).startswith(f"{config}: zenoh.config_file: {tmp_path / 'z.json5'}:")
