@@ -61,6 +61,9 @@ def plan_doc(ports: dict[str, Any], **overrides: Any) -> dict[str, Any]:
             "channel": "can0",
             "host": "127.0.0.1",
             "port": ports["can"],
+            # Two processes on a shared 2-core machine: allow the emulator's heartbeat thread a
+            # stall of up to 0.75 s before the node counts as lost (3 periods).
+            "heartbeat_ms": 250,
         },
         "tracker": {"protocol": "ndi", "host": "127.0.0.1", "port": ports["tracker"]},
         "poses": {"count": 118, "seed": 11},
@@ -133,9 +136,9 @@ def test_killed_campaign_resumes_to_the_same_pose_count(
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 90
         measured = 0
-        while time.monotonic() < deadline and measured < 30:
+        while time.monotonic() < deadline and measured < 30 and proc.poll() is None:
             time.sleep(0.2)
             segment = directory / "campaign-001.mcap"
             if segment.exists():

@@ -64,6 +64,17 @@ from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import N_JOINTS, NOMINAL, FloatArray
 
 LOOPBACK = "127.0.0.1"
+#: A real optical tracker's frame rate, and the one an instant (speed 0) emulator serves: as
+#: fast as a client polls, so emulated campaigns are not paced by a clock that isn't there.
+REAL_RATE_HZ = 100.0
+INSTANT_RATE_HZ = 5000.0
+
+
+def frame_rate_for(speed: float) -> float:
+    """The emulated tracker's frame rate when the arm emulator runs at ``speed``."""
+    return INSTANT_RATE_HZ if speed == 0 else REAL_RATE_HZ * max(1.0, speed)
+
+
 _POLL_S = 0.05  # how often blocked threads look at the stop flag
 _SEND_TIMEOUT_S = 2.0
 _MAX_COMMAND_BYTES = 1024

@@ -30,9 +30,6 @@ from drivers.tracker import (
 from katanad.calibration.problem import rotation_vector_matrix
 from katanad.plan import Plan
 
-#: The tracker emulator's frame rate at ``speed: 0``: frames as fast as the client asks.
-_INSTANT_TRACKER_HZ = 5000.0
-_REAL_TRACKER_HZ = 100.0
 DEFAULT_TRUTH = Path(__file__).resolve().parents[2] / "config" / "emulator" / "paper-table2.yaml"
 
 
@@ -94,21 +91,22 @@ def connect(plan: Plan) -> Iterator[Hardware]:
         emulator = emulated = None
         if bus["kind"] == "emulator":
             from drivers.emulator.arm import ArmEmulator
-            from drivers.emulator.tracker import TrackerEmulator, TrackerEmulatorConfig
+            from drivers.emulator.tracker import (
+                TrackerEmulator,
+                TrackerEmulatorConfig,
+                frame_rate_for,
+            )
             from drivers.emulator.truth import load_truth
 
             channel = f"katanad-{uuid.uuid4().hex[:8]}"
             truth = load_truth(bus["truth"] or DEFAULT_TRUTH)
             emulator = stack.enter_context(ArmEmulator(channel, truth, speed=bus["speed"]))
-            rate = (
-                _INSTANT_TRACKER_HZ
-                if bus["speed"] == 0
-                else _REAL_TRACKER_HZ * max(1.0, bus["speed"])
-            )
             emulated = TrackerEmulator(
                 emulator,
                 TrackerEmulatorConfig(
-                    rate_hz=rate, geometry=marker_geometry(plan), base=base_transform(plan)
+                    rate_hz=frame_rate_for(bus["speed"]),
+                    geometry=marker_geometry(plan),
+                    base=base_transform(plan),
                 ),
             )
             emulated.start()

@@ -18,7 +18,7 @@ from typing import Any
 
 from drivers.emulator.arm import ArmEmulator
 from drivers.emulator.socketcand import SocketcandServer
-from drivers.emulator.tracker import TrackerEmulator
+from drivers.emulator.tracker import TrackerEmulator, TrackerEmulatorConfig, frame_rate_for
 from drivers.emulator.truth import Truth, load_truth
 from katanad.errors import EXIT_OK, FaultError, InputError
 from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
@@ -70,7 +70,8 @@ def run(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise FaultError(f"cannot listen on 127.0.0.1:{args.can_port}: {exc}") from exc
         try:  # the tracker sees the arm's true tool pose, which never goes over the bus
-            tracker = stack.enter_context(TrackerEmulator(arm, port=args.tracker_port))
+            config = TrackerEmulatorConfig(rate_hz=frame_rate_for(args.speed))
+            tracker = stack.enter_context(TrackerEmulator(arm, config, port=args.tracker_port))
         except OSError as exc:
             raise FaultError(f"cannot listen on 127.0.0.1:{args.tracker_port}: {exc}") from exc
         print(
