@@ -15,7 +15,8 @@ def small_plan(**sections: dict[str, Any]) -> Plan:
     """40 poses, 10 frames each, instant moves; ``sections`` override keys per section."""
     doc: dict[str, Any] = {
         "robot": "katana-test",
-        "bus": {"kind": "emulator", "truth": TRUTH, "speed": 0},
+        # 250 ms heartbeats: a loaded 2-core machine can stall a thread for a few hundred ms.
+        "bus": {"kind": "emulator", "truth": TRUTH, "speed": 0, "heartbeat_ms": 250},
         "poses": {"count": 40, "seed": 4},
         "motion": {"settle_s": 0},
         "sampling": {"frames": 10, "min_frames": 8},

@@ -97,7 +97,7 @@ def test_lost_heartbeat_stops_the_campaign_with_the_arm_holding(tmp_path: Path) 
     def silence(hw: Hardware, pose: int) -> None:
         if pose == 8:
             hw.emulator.silence(3)
-            time.sleep(0.5)  # > 3 heartbeat periods (100 ms)
+            time.sleep(1.0)  # > 3 heartbeat periods (250 ms)
 
     outcome, states = run_with_fault(small_plan(), tmp_path / "c", silence)
     assert outcome.status == "interrupted"

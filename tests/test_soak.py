@@ -34,7 +34,7 @@ def _occlude(hw: Hardware) -> None:
 
 def _silence(hw: Hardware) -> None:
     hw.emulator.silence(2)
-    time.sleep(0.4)
+    time.sleep(1.0)  # > 3 heartbeat periods
 
 
 FAULTS: dict[str, Fault] = {
