@@ -26,8 +26,21 @@ lint: $(STAMP)
 test: lint
 	$(BIN)/python -m pytest -q
 
-bench: $(STAMP)
-	$(BIN)/python tools/bench.py
+# The benchmarks run in their own environment, with the peer libraries: pybotics 3 pins
+# numpy < 2 (so pip picks roboticstoolbox-python 1.4.x, whose pgraph-python allows it), which the
+# project's .venv need not follow. `make test` never touches it.
+BENCH_VENV  := .venv-bench
+BENCH_STAMP := $(BENCH_VENV)/.installed
+BENCH_PEERS := 'roboticstoolbox-python>=1.4' 'pybotics>=3' threadpoolctl
+
+$(BENCH_STAMP): pyproject.toml
+	test -x $(BENCH_VENV)/bin/python || $(PYTHON) -m venv $(BENCH_VENV)
+	$(BENCH_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(BENCH_VENV)/bin/python -m pip install --quiet -e . $(BENCH_PEERS)
+	touch $(BENCH_STAMP)
+
+bench: $(BENCH_STAMP)
+	$(BENCH_VENV)/bin/python tools/bench.py --markdown docs/BENCHMARKS.md
 
 clean:
 	rm -rf $(VENV) build *.egg-info .mypy_cache .pytest_cache .ruff_cache

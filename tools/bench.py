@@ -1,20 +1,37 @@
-"""Benchmarks of the calibration core (not timed tests: the machine is shared and noisy).
+"""Benchmarks of katanad, side by side with peer libraries (not timed tests: the machine is
+shared and noisy; nothing here fails on a slow machine).
 
-Each case runs ``--repeat`` times after one warm-up; the median and the spread (min..max) are
-printed. Compare figures measured in the same run only.
+Each case runs ``--repeat`` times after one warm-up (slow cases ``--repeat-slow`` times); the
+median and the spread (min..max) are printed. Cases compared with each other run interleaved in
+the same process, so their ratio is the figure that counts. Groups:
 
-    python tools/bench.py [--repeat N] [--markdown]
+- core: katanad's kinematics, identification methods, influence analysis, IK, pose generation;
+- peers: FK against roboticstoolbox-python and pybotics, calibration against pybotics on the same
+  simulated data (tools/bench_peers.py; needs the peers, as ``make bench`` installs them in
+  ``.venv-bench``);
+- campaign: time per pose of a 118-pose emulator campaign, where it goes, CAN bus load
+  (tools/bench_campaign.py);
+- memory: peak RSS of a campaign and of ``katanad calibrate``.
+
+    python tools/bench.py [--repeat N] [--repeat-slow N] [--only core,peers,...]
+                          [--markdown docs/BENCHMARKS.md]
 """
 
 from __future__ import annotations
 
 import argparse
-import statistics
+import datetime
+import os
+import platform
+import subprocess
 import sys
-import time
 from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 import numpy as np
+import scipy
+from bench_timing import Table, Timing, measure
 
 from katanad.calibration.identify import Options, identify
 from katanad.calibration.influence import influence
@@ -22,12 +39,16 @@ from katanad.kinematics.forward import forward_kinematics, linearise
 from katanad.kinematics.inverse import inverse_kinematics
 from katanad.kinematics.model import JOINT_LIMITS, PAPER_TABLE2, parameters_from_mapping
 from katanad.poses.iso9283 import cube_poses, largest_cube
+from katanad.poses.sequence import Motion, sequence_poses
 from katanad.simulation import simulate_measurements
 
+GROUPS = ("core", "peers", "campaign", "memory")
 Case = tuple[str, Callable[[], object], str]
+#: The demo plan's motion limits (the plan defaults), for sequencing.
+MOTION = Motion(np.full(5, 30.0), np.full(5, 60.0))
 
 
-def cases() -> list[Case]:
+def core_cases() -> list[Case]:
     truth = parameters_from_mapping(PAPER_TABLE2)
     rng = np.random.default_rng(0)
     poses = cube_poses(118, seed=1)
@@ -39,6 +60,11 @@ def cases() -> list[Case]:
         ("FK, 118 configurations", lambda: forward_kinematics(poses.q_deg), "-"),
         ("FK, 100 000 configurations", lambda: forward_kinematics(q100k), "< 100 ms"),
         ("FK + Jacobian, 118 configurations", lambda: linearise(poses.q_deg), "-"),
+        (
+            "IK, 1 target",
+            lambda: inverse_kinematics(poses.targets_mm[:1], pitch[:1], poses.q_deg[:1, 4]),
+            "-",
+        ),
         (
             "IK, 118 targets (batch)",
             lambda: inverse_kinematics(poses.targets_mm, pitch, poses.q_deg[:, 4]),
@@ -56,37 +82,251 @@ def cases() -> list[Case]:
             lambda: identify(data, options=Options("influence")),
             "< 1 s",
         ),
+        ("118 cube poses (cube cached)", lambda: cube_poses(118, seed=1), "-"),
+        ("sequencing 118 poses", lambda: sequence_poses(poses.q_deg, MOTION), "-"),
+        (
+            "pose generation + sequencing, 118 poses",
+            lambda: sequence_poses(cube_poses(118, seed=1).q_deg, MOTION),
+            "-",
+        ),
         ("largest ISO 9283 cube (uncached)", lambda: largest_cube.__wrapped__(), "-"),
     ]
 
 
-def measure(fn: Callable[[], object], repeat: int) -> list[float]:
-    fn()
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return times
+def core_table(repeat: int) -> tuple[Table, dict[str, Any]]:
+    table = Table(
+        "katanad alone", ["case", "median ms", "min..max ms", "per item us", "target"], notes=[]
+    )
+    headline: dict[str, Any] = {}
+    for name, fn, target in core_cases():
+        timing = measure(fn, repeat)
+        items = _items(name)
+        per = timing.per(items) if items else "-"
+        table.add(name, timing.ms(), timing.spread(), per, target)
+        headline[name] = timing
+    return table, headline
+
+
+def _items(name: str) -> int | None:
+    """The count a case name states (100 000, 118, 1), for the per-item column."""
+    for count in (100_000, 118, 1):
+        if f" {count:,} ".replace(",", " ") in f" {name} ":
+            return count
+    return None
+
+
+# -- machine ----------------------------------------------------------------------------------
+
+
+def machine_info() -> list[str]:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    lines = [
+        f"date: {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC",
+        f"CPU: {cpu}, {os.cpu_count()} logical cores",
+        f"Python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}",
+        f"katanad commit: {_git_commit()}",
+    ]
+    try:
+        from threadpoolctl import threadpool_info
+
+        blas = {
+            f"{i['internal_api']} {i['version']} ({i['num_threads']} threads)"
+            for i in threadpool_info()
+        }
+        lines.append(f"BLAS: {', '.join(sorted(blas))}")
+    except ImportError:
+        lines.append("BLAS: threadpoolctl not installed")
+    return lines
+
+
+def _git_commit() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        )
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return out.stdout.strip()
+
+
+# -- headline ---------------------------------------------------------------------------------
+
+
+def headline_table(h: dict[str, Any]) -> Table:
+    """The figures the README quotes, with the targets of issue 8."""
+    table = Table(
+        "Headline (medians, ratios measured in the same run)", ["figure", "value", "target"]
+    )
+
+    def timing(key: str) -> Timing | None:
+        value = h.get(key)
+        return value if isinstance(value, Timing) else None
+
+    lm = timing("calibration katanad lm (same parameters)")
+    pyb = timing("calibration pybotics least_squares")
+    if lm is not None:
+        table.add("lm, 118 poses", f"{lm.ms()} ms", "< 50 ms " + _met(lm.median < 0.05))
+    if lm is not None and pyb is not None:
+        ours, theirs = (
+            h["held-out katanad lm (same parameters)"],
+            h["held-out pybotics least_squares"],
+        )
+        speed = pyb.median / lm.median
+        table.add(
+            "lm vs pybotics calibration, same data",
+            f"{speed:.0f}x faster",
+            ">= 10x " + _met(speed >= 10),
+        )
+        table.add(
+            "held-out mean |dP|: katanad / pybotics",
+            f"{ours:.4f} / {theirs:.4f} mm",
+            "katanad <= pybotics " + _met(ours <= theirs),
+        )
+    fk = timing("fk 100000 katanad forward_kinematics")
+    dh = timing("fk 100000 rtb DHRobot.fkine")
+    ets = timing("fk 100000 rtb ETS.fkine (C)")
+    if fk is not None:
+        table.add(
+            "FK, 100 000 configurations", f"{fk.ms()} ms", "< 100 ms " + _met(fk.median < 0.1)
+        )
+    if fk is not None and dh is not None:
+        speed = dh.median / fk.median
+        table.add(
+            "FK vs rtb DHRobot.fkine loop, 100 000",
+            f"{speed:.0f}x faster",
+            ">= 10x " + _met(speed >= 10),
+        )
+    if fk is not None and ets is not None:
+        table.add(
+            "FK vs rtb compiled ETS.fkine, 100 000", f"{ets.median / fk.median:.1f}x faster", "-"
+        )
+    for key, label in (
+        ("campaign per pose", "campaign, wall time per pose (speed 0, in-process emulators)"),
+        ("campaign katanad cpu per pose", "campaign, katanad CPU per pose (same runs)"),
+        ("campaign per pose, emulators apart", "campaign, wall time per pose, emulators apart"),
+    ):
+        pose = timing(key)
+        if pose is not None:
+            table.add(label, f"{pose.ms()} ms", "< 20 ms " + _met(pose.median < 0.02))
+    for key, value in h.items():
+        if key.startswith("bus load"):
+            table.add(
+                f"CAN {key}, worst-case stuffing", f"{value:.1%}", "< 30% " + _met(value < 0.3)
+            )
+        if key.startswith("rss katanad"):
+            table.add(f"peak RSS, {key[4:]}", f"{value:.0f} MiB", "-")
+    return table
+
+
+def _met(ok: bool) -> str:
+    return "(met)" if ok else "(MISSED)"
+
+
+# -- main -------------------------------------------------------------------------------------
+
+
+def run_groups(
+    groups: list[str], repeat: int, repeat_slow: int
+) -> tuple[list[Table], dict[str, Any]]:
+    tables: list[Table] = []
+    headline: dict[str, Any] = {}
+
+    def add(result: tuple[Table | list[Table], dict[str, Any]]) -> None:
+        new, figures = result
+        tables.extend(new if isinstance(new, list) else [new])
+        headline.update(figures)
+        print(
+            "\n\n".join(t.text() for t in (new if isinstance(new, list) else [new])),
+            end="\n\n",
+            flush=True,
+        )
+
+    if "core" in groups:
+        add(core_table(repeat))
+    if "peers" in groups:
+        import bench_peers
+
+        rng = np.random.default_rng(7)
+        add(bench_peers.fk_table(repeat, repeat_slow, rng))
+        add(bench_peers.calibration_table(repeat_slow * 2))
+    if "campaign" in groups:
+        import bench_campaign
+
+        add(bench_campaign.campaign_tables(repeat_slow))
+    if "memory" in groups:
+        import bench_campaign
+
+        add(bench_campaign.memory_table(3))
+    return tables, headline
+
+
+def markdown(
+    tables: list[Table], headline: Table, machine: list[str], args: argparse.Namespace
+) -> str:
+    import bench_peers
+
+    versions = bench_peers.peer_versions()
+    parts = [
+        "# Benchmarks",
+        "",
+        "Written by `make bench` (`tools/bench.py --markdown docs/BENCHMARKS.md` in `.venv-bench`); "
+        "do not edit by hand. Figures, not pass/fail: every case is the median of "
+        f"{args.repeat} runs after a warm-up ({args.repeat_slow} for the slow ones: campaigns, "
+        "peers over 100 000 configurations; twice that for the calibrations) with min..max; "
+        "compared cases run interleaved in one process, so the ratios are the figures to quote.",
+        "",
+        "## Machine",
+        "",
+        *[f"- {line}" for line in machine],
+        *[f"- {name}: {version}" for name, version in versions.items()],
+        "",
+        headline.markdown(),
+        "",
+        "## Tables",
+        "",
+    ]
+    for table in tables:
+        parts += [table.markdown(), ""]
+    parts += [
+        "## Method notes",
+        "",
+        "- Peers: " + " ".join((bench_peers.__doc__ or "").split("\n\n")[1].split()),
+        "",
+        "- " + " ".join((bench_peers.__doc__ or "").split("\n\n")[2].split()),
+        "",
+    ]
+    import bench_campaign
+
+    for paragraph in (bench_campaign.__doc__ or "").split("\n\n")[1:]:
+        parts += ["- " + " ".join(paragraph.split()), ""]
+    return "\n".join(parts)
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=15)
-    parser.add_argument("--markdown", action="store_true", help="print a Markdown table")
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=15, help="runs per fast case")
+    parser.add_argument("--repeat-slow", type=int, default=5, help="runs per slow case")
+    parser.add_argument("--only", default=",".join(GROUPS), help=f"groups: {','.join(GROUPS)}")
+    parser.add_argument("--markdown", type=Path, metavar="FILE", help="also write the tables here")
     args = parser.parse_args()
-    rows = []
-    for name, fn, target in cases():
-        times = measure(fn, args.repeat)
-        rows.append((name, statistics.median(times), min(times), max(times), target))
+    groups = [g.strip() for g in args.only.split(",") if g.strip()]
+    unknown = sorted(set(groups) - set(GROUPS))
+    if unknown:
+        parser.error(f"unknown group(s) {', '.join(unknown)}; choose from {', '.join(GROUPS)}")
+    machine = machine_info()
+    print("\n".join(machine), end="\n\n", flush=True)
+    tables, figures = run_groups(groups, args.repeat, args.repeat_slow)
+    headline = headline_table(figures)
+    print(headline.text())
     if args.markdown:
-        print("| case | median ms | min..max ms | target |\n|---|---:|---:|---|")
-        for name, med, lo, hi, target in rows:
-            print(f"| {name} | {med * 1e3:.3f} | {lo * 1e3:.3f}..{hi * 1e3:.3f} | {target} |")
-    else:
-        print(f"{'case':<38}{'median ms':>12}{'min..max ms':>22}  target")
-        for name, med, lo, hi, target in rows:
-            print(f"{name:<38}{med * 1e3:>12.3f}{f'{lo * 1e3:.3f}..{hi * 1e3:.3f}':>22}  {target}")
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
+        args.markdown.write_text(markdown(tables, headline, machine, args), encoding="utf-8")
+        print(f"\nwritten: {args.markdown}")
     return 0
 
 
