@@ -5,6 +5,7 @@ and SIGTERM. `katanad run-campaign --daemon` and `katanad abort` are run as the 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import queue
@@ -705,32 +706,37 @@ def test_tls_and_access_control_as_documented(workdir: Path) -> None:
     robot = "katana-svc-tls"
     served = start_service(lab, robot=robot, scheme="tls", zenoh_file="zenoh-lab.json5")
     try:
+        sessions = {
+            who: client_session(served.endpoint, None if who is None else lab / f"{who}.json5")
+            for who in ("operator", "viewer", None)
+        }
 
         def answers(who: str | None, suffix: str, timeout_s: float) -> list[Any]:
-            s = client_session(served.endpoint, None if who is None else lab / f"{who}.json5")
-            try:
-                replies: list[Any] = []
-                deadline = time.monotonic() + timeout_s
-                while not replies and time.monotonic() < deadline:
-                    replies = [
-                        json.loads(r.ok.payload.to_bytes())
-                        for r in s.get(f"katana/{robot}/{suffix}", timeout=1.5)
-                        if r.ok is not None
-                    ]
-                return replies
-            finally:
-                s.close()  # type: ignore[no-untyped-call]
+            replies: list[Any] = []
+            deadline = time.monotonic() + timeout_s
+            while not replies and time.monotonic() < deadline:
+                replies = [
+                    json.loads(r.ok.payload.to_bytes())
+                    for r in sessions[who].get(f"katana/{robot}/{suffix}", timeout=1.5)
+                    if r.ok is not None
+                ]
+            return replies
 
-        # An operator may watch and control.
-        assert answers("operator", "status", 15)[0]["robot"] == robot
-        assert answers("operator", "control/abort", 10) == [
-            {"ok": False, "error": "no campaign is running", "exit_code": 1}
-        ]
-        # A viewer may watch, and its control queries get no answer.
-        assert answers("viewer", "status", 15)[0]["control"] == {"enabled": True}
-        assert answers("viewer", "control/abort", 3) == []
-        # Without a lab certificate nothing gets through.
-        assert answers(None, "status", 3) == []
+        try:
+            # An operator may watch and control.
+            assert answers("operator", "status", 15)[0]["robot"] == robot
+            assert answers("operator", "control/abort", 10) == [
+                {"ok": False, "error": "no campaign is running", "exit_code": 1}
+            ]
+            # A viewer may watch; the same session's control queries get no answer.
+            assert answers("viewer", "status", 15)[0]["control"] == {"enabled": True}
+            assert answers("viewer", "control/abort", 2) == []
+            assert answers("viewer", "status", 5)  # still connected: it was the ACL
+            # Without a lab certificate nothing gets through (the others got in meanwhile).
+            assert answers(None, "status", 2) == []
+        finally:
+            for s in sessions.values():
+                s.close()  # type: ignore[no-untyped-call]
     finally:
         stop_service(served)
     assert served.proc.returncode == 0, served.log_text()
@@ -749,3 +755,96 @@ def test_a_bad_zenoh_config_file_is_refused_naming_the_key(tmp_path: Path) -> No
     with pytest.raises(InputError) as error:
         load_config(config)
     assert str(error.value).startswith(f"{config}: zenoh.config_file: {tmp_path / 'z.json5'}:")
+
+
+# -- the pieces on their own --------------------------------------------------------------------
+
+
+def test_notifier_abstract_socket_and_watchdog_pid() -> None:
+    from katanad.service.notify import Notifier
+
+    name = f"katanad-test-{os.getpid()}-{time.monotonic_ns()}"
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as manager:
+        manager.bind("\0" + name)
+        manager.settimeout(5)
+        notifier = Notifier({"NOTIFY_SOCKET": "@" + name, "WATCHDOG_USEC": "4000000"})
+        assert notifier.enabled and notifier.watchdog_interval_s == 2.0
+        notifier.ready("idle: bus ok")
+        assert manager.recv(1024).decode().split("\n") == [
+            "READY=1",
+            "STATUS=idle: bus ok",
+            f"MAINPID={os.getpid()}",
+        ]
+        notifier.status("two\nlines")
+        assert manager.recv(1024) == b"STATUS=two lines"
+        notifier.close()
+    # The watchdog is meant for another process: not ours to feed. No socket: a no-op.
+    other = Notifier({"WATCHDOG_USEC": "4000000", "WATCHDOG_PID": str(os.getpid() + 1)})
+    assert other.watchdog_interval_s is None and not other.enabled
+    other.ready("nobody listens")
+
+
+def test_logs_carry_syslog_priorities_under_journald(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import logging
+
+    from katanad.service.daemon import configure_logging, log
+
+    root = logging.getLogger("katanad")
+    try:
+        monkeypatch.setenv("JOURNAL_STREAM", "8:12345")
+        configure_logging()
+        log.info("ready: idle")
+        log.error("bus fault:\nnode 3 lost")
+        assert capsys.readouterr().err.splitlines() == [
+            "<6>ready: idle",
+            "<3>bus fault: | node 3 lost",
+        ]
+        monkeypatch.delenv("JOURNAL_STREAM")
+        configure_logging()
+        log.warning("tracker: timeout")
+        line = capsys.readouterr().err.strip()
+        assert line.endswith(" WARNING tracker: timeout") and not line.startswith("<")
+    finally:  # leave the logger as the other tests expect it
+        root.handlers.clear()
+        root.propagate = True
+        root.setLevel(logging.NOTSET)
+
+
+def test_no_ready_and_exit_1_when_the_arm_is_off(tmp_path: Path) -> None:
+    # A bus on which no node answers: the arm is powered off.
+    channel = f"katanad-off-{os.getpid()}-{time.monotonic_ns()}"
+    config = tmp_path / "katanad.yaml"
+    config.write_text(
+        yaml.safe_dump(
+            {
+                "robot": "katana-svc-off",
+                "bus": {"kind": "can", "interface": "virtual", "channel": channel},
+                "zenoh": {"listen": [f"tcp/127.0.0.1:{free_port()}"]},
+                "service": {"data_directory": str(tmp_path / "data")},
+            }
+        ),
+        encoding="utf-8",
+    )
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as manager:
+        manager.bind(str(tmp_path / "n.sock"))
+        manager.settimeout(0.5)
+        env = dict(
+            os.environ, NOTIFY_SOCKET=str(tmp_path / "n.sock"), KATANAD_LOCK_DIR=str(tmp_path)
+        )
+        run = subprocess.run(
+            [str(VENV_KATANAD), "serve", "--config", str(config)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env=env,
+        )
+        received = []
+        with contextlib.suppress(TimeoutError):
+            while True:
+                received.append(manager.recv(4096).decode())
+    assert run.returncode == 1, run.stderr
+    assert "katanad serve: cannot bring up the hardware: joint 1 (node 1): no boot-up" in run.stderr
+    assert "Traceback" not in run.stderr
+    assert received == ["STATUS=connecting to bus and tracker"]  # and never READY=1
