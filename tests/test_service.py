@@ -516,6 +516,17 @@ def test_control_keys_absent_when_not_enabled(workdir: Path) -> None:
                 assert replies == []
         finally:
             s.close()  # type: ignore[no-untyped-call]
+        abort = subprocess.run(
+            [str(VENV_KATANAD), "abort", "--robot", robot, "--connect", quiet.endpoint],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert abort.returncode == 1
+        assert abort.stderr.strip() == (
+            f"katanad abort: the {robot} service does not take campaign control over Zenoh "
+            "(control.enabled is false in its config)"
+        )
     finally:
         stop_service(quiet)
     assert quiet.proc.returncode == 0

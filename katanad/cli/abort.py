@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     with ServiceClient(args.robot, args.connect, args.zenoh_config) as client:
         client.follow()
         payload = json.dumps({"campaign_id": args.campaign} if args.campaign else {})
-        reply = client.query("control/abort", payload)
+        reply = client.control("abort", payload)
         if not reply.get("ok"):
             print(f"katanad abort: refused: {reply.get('error')}", file=sys.stderr)
             return int(reply.get("exit_code", EXIT_FAULT))

@@ -155,7 +155,7 @@ def _run_on_service(args: argparse.Namespace) -> int:
     robot = args.robot or plan.robot
     with ServiceClient(robot, args.connect, args.zenoh_config) as client:
         client.follow()  # before the start: no progress message is missed
-        reply = client.query("control/start", yaml.safe_dump(doc, sort_keys=False))
+        reply = client.control("start", yaml.safe_dump(doc, sort_keys=False))
         if not reply.get("ok"):
             print(f"katanad run-campaign: {reply.get('error')}", file=sys.stderr)
             return int(reply.get("exit_code", EXIT_FAULT))

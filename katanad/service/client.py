@@ -83,6 +83,16 @@ class ServiceClient:
             "(is it running, with control.enabled for control keys?)"
         )
 
+    def control(self, action: str, payload: str) -> Any:
+        """The reply of ``control/<action>``; a service without control says so at once."""
+        status = self.query("status")
+        if not status.get("control", {}).get("enabled"):
+            raise FaultError(
+                f"the {self.robot} service does not take campaign control over Zenoh "
+                "(control.enabled is false in its config)"
+            )
+        return self.query(f"control/{action}", payload)
+
     def alive(self, timeout_s: float = 2.0) -> bool:
         """Whether the service's liveliness token ``katana/<robot>/alive`` is present."""
         token = key(self.robot, "alive")

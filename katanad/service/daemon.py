@@ -28,6 +28,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+import can
 import numpy as np
 import yaml
 import zenoh
@@ -205,8 +206,11 @@ class Service:
             except (BusError, TrackerError) as exc:
                 raise FaultError(f"cannot bring up the hardware: {exc}") from None
             self._hw = hw
-            state = hw.arm.read_positions()
-            frame = hw.tracker.next_frame(self.config["tracker"]["timeout_s"])
+            try:  # up means answering: one joint state and one tracker frame
+                state = hw.arm.read_positions()
+                frame = hw.tracker.next_frame(self.config["tracker"]["timeout_s"])
+            except (BusError, TrackerError) as exc:
+                raise FaultError(f"cannot bring up the hardware: {exc}") from None
             self._tracker_ok(frame)
             log.info(
                 "bus up (%s), arm at %s deg; tracker up (%s)",
@@ -263,7 +267,7 @@ class Service:
                     next_joints = now + joints_period
                     try:
                         self._publish_joints(hw.arm)
-                    except BusError as exc:
+                    except (BusError, can.CanError, OSError) as exc:
                         self._bus_error = str(exc)
                         log.error("bus fault: %s; exiting so the service restarts", exc)
                         self.notifier.status(f"bus fault: {exc}")
