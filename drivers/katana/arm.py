@@ -145,6 +145,7 @@ class KatanaArm:
         self._heartbeat_at: dict[int, float] = {}
         self._nmt_state: dict[int, int] = {}
         self._booted: set[int] = set()
+        self._referenced: set[int] = set()
         self._emcy: list[tuple[int, EmcyError]] = []
         self._samples: dict[int, _Sample] = {}
         self._closed = False
@@ -236,6 +237,7 @@ class KatanaArm:
             self._nmt_state[node_id] = state
             if state == _BOOT_UP:
                 self._booted.add(node_id)
+                self._referenced.discard(node_id)  # a node that rebooted may have lost it
             self._lock.notify_all()
 
     def _on_emcy(self, node_id: int, entry: EmcyError) -> None:
@@ -434,10 +436,20 @@ class KatanaArm:
         return bool(self._unreferenced())
 
     def _unreferenced(self) -> list[int]:
+        """Joints whose encoder is not referenced. A referenced encoder stays so until its node
+        reboots (seen as a boot-up), so it is asked only once: five SDO round trips saved on
+        every move."""
         out = []
         for joint in JOINT_NODES:
+            with self._lock:
+                if joint in self._referenced:
+                    continue
             with self._sdo_fault(joint, "reference state"):
-                if not self._nodes[joint].sdo[od.ENCODER_REFERENCED].raw:
+                referenced = bool(self._nodes[joint].sdo[od.ENCODER_REFERENCED].raw)
+            with self._lock:
+                if referenced:
+                    self._referenced.add(joint)
+                else:
                     out.append(joint)
         return out
 

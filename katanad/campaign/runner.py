@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 import yaml
+from scipy.spatial.transform import Rotation
 
 from drivers.katana.arm import JointState, KatanaArm
 from drivers.katana.errors import BusError, FollowingError, ParameterWriteError
@@ -33,6 +34,7 @@ from drivers.tracker import (
     SamplingCriteria,
     TrackerConnectionError,
     TrackerError,
+    TrackerFrame,
     collect_frames,
     summarise_frames,
 )
@@ -246,8 +248,8 @@ class Campaign:
                 return None
             state = self._settle(hw.arm)
             frames = collect_frames(hw.tracker, criteria.frames, criteria.timeout_s)
-            for frame in frames:
-                rec.write("/tracker/frames", _frame_message(frame))
+            for message in _frame_messages(frames):
+                rec.write("/tracker/frames", message)
             try:
                 sample = summarise_frames(frames, hw.base, criteria)
             except (InsufficientFramesError, TrackerError) as exc:
@@ -443,34 +445,39 @@ def _joint_message(state: JointState) -> dict[str, Any]:
     }
 
 
-def _frame_message(frame: Any) -> dict[str, Any]:
-    pose = None
-    if frame.valid:
-        from scipy.spatial.transform import Rotation
-
-        q = Rotation.from_matrix(frame.rotation).as_quat(scalar_first=True)
-        pose = {
-            "position_mm": frame.position.tolist(),
-            "quaternion": q.tolist(),
-            "rms_mm": float(frame.rms_mm),
-        }
-    markers = (
-        None
-        if frame.markers is None
-        else [None if not np.all(np.isfinite(m)) else m.tolist() for m in frame.markers]
+def _frame_messages(frames: list[TrackerFrame]) -> list[dict[str, Any]]:
+    """``/tracker/frames`` messages of a pose's frames (quaternions converted in one batch)."""
+    valid = [f for f in frames if f.valid]
+    quats = iter(
+        Rotation.from_matrix(np.array([f.rotation for f in valid])).as_quat(scalar_first=True)
+        if valid
+        else []
     )
-    return {
-        "frame": int(frame.frame),
-        "valid": bool(frame.valid),
-        "pose": pose,
-        "markers_mm": markers,
-        "stamp": float(frame.timestamp),
-    }
+    out = []
+    for frame in frames:
+        pose = None
+        if frame.valid:
+            pose = {
+                "position_mm": frame.position.tolist(),
+                "quaternion": next(quats).tolist(),
+                "rms_mm": float(frame.rms_mm),
+            }
+        markers = None
+        if frame.markers is not None:
+            markers = [m.tolist() if np.all(np.isfinite(m)) else None for m in frame.markers]
+        out.append(
+            {
+                "frame": int(frame.frame),
+                "valid": bool(frame.valid),
+                "pose": pose,
+                "markers_mm": markers,
+                "stamp": float(frame.timestamp),
+            }
+        )
+    return out
 
 
 def _transform_message(sample: PoseSample) -> dict[str, Any]:
-    from scipy.spatial.transform import Rotation
-
     x, y, z, w = Rotation.from_matrix(sample.rotation).as_quat()
     now = time.time()
     return {
