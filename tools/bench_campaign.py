@@ -162,6 +162,7 @@ class CampaignRun:
     poses: int
     wall_s: float
     marks: list[Mark] = field(default_factory=list)
+    message: str = ""
     cpu: list[dict[str, float]] = field(default_factory=list)  # at the first and last pose
 
     def phase_start(self, phase: str) -> float:
@@ -239,7 +240,7 @@ def run_campaign(
             run.marks.insert(0, ("start", start, run.marks[0][2] if run.marks else (0, 0, 0)))
         telemetry.close()
         session.close()
-    run.status, run.poses = outcome.status, outcome.poses_measured
+    run.status, run.poses, run.message = outcome.status, outcome.poses_measured, outcome.message
     return run
 
 
@@ -256,18 +257,18 @@ def _maybe_counting(enabled: bool, channel: str) -> Iterator[FrameCounter | None
 
 
 def serve_emulators(doc: dict[str, Any]) -> None:
-    """The arm emulator (over socketcand) and a 5000 Hz tracker emulator, as the in-process
-    campaign has them, until stdin closes; prints ``ready CAN_PORT TRACKER_PORT``."""
+    """The arm emulator (over socketcand) and the tracker emulator at the speed-0 frame rate, as
+    the in-process campaign has them, until stdin closes; prints ``ready CAN_PORT TRACKER_PORT``."""
     from drivers.emulator.arm import ArmEmulator
     from drivers.emulator.socketcand import SocketcandServer
-    from drivers.emulator.tracker import TrackerEmulatorConfig
+    from drivers.emulator.tracker import TrackerEmulatorConfig, frame_rate_for
     from drivers.emulator.truth import load_truth
     from katanad.campaign.hardware import base_transform, marker_geometry
 
     plan = validate(doc)
     channel = f"katanad-bench-{os.getpid()}"
     config = TrackerEmulatorConfig(
-        rate_hz=5000.0, geometry=marker_geometry(plan), base=base_transform(plan)
+        rate_hz=frame_rate_for(0.0), geometry=marker_geometry(plan), base=base_transform(plan)
     )
     with (
         ArmEmulator(channel, load_truth(plan["bus"]["truth"]), speed=0.0) as arm,
@@ -427,13 +428,20 @@ def _where(file: str, line: int, name: str) -> str:
     return f"{name} ({file}:{line})" if file != "~" else name
 
 
-def _campaigns(doc: dict[str, Any], repeat: int) -> list[CampaignRun]:
-    """``repeat`` campaigns after one warm-up; refuses a campaign that did not finish."""
-    runs = [run_campaign(doc) for _ in range(repeat + 1)][1:]
-    failed = [r.status for r in runs if r.status != "done"]
-    if failed:
-        raise RuntimeError(f"benchmark campaign did not finish: {failed}")
-    return runs
+def _campaigns(doc: dict[str, Any], repeat: int, tries: int = 3) -> list[CampaignRun]:
+    """``repeat`` finished campaigns after one warm-up. A campaign the loaded machine interrupts
+    (a heartbeat missed under load) is run again, up to ``tries`` times in all, and said so."""
+    runs: list[CampaignRun] = []
+    for _ in range(repeat + 1):
+        for attempt in range(tries):
+            run = run_campaign(doc)
+            if run.status == "done":
+                break
+            print(f"  (campaign {run.status}: {run.message}; attempt {attempt + 1} of {tries})")
+        else:
+            raise RuntimeError(f"benchmark campaign did not finish: {run.status}: {run.message}")
+        runs.append(run)
+    return runs[1:]
 
 
 def _katanad_cpu(runs: list[CampaignRun]) -> Timing:
@@ -497,6 +505,7 @@ def cpu_table(runs: list[CampaignRun], per_pose: Timing) -> Table:
     """CPU time per pose by who spends it (per-thread CPU clocks, same unprofiled runs)."""
     per_run = [r.cpu_per_pose_s() for r in runs]
     owners = sorted({k for p in per_run for k in p})
+    python = Timing(tuple(sum(v for k, v in p.items() if "outside" not in k) for p in per_run))
     table = Table(
         "CPU time per pose by owner (thread CPU clocks over the steady acquisition)",
         ["owner", "median ms per pose", "min..max ms"],
@@ -504,6 +513,8 @@ def cpu_table(runs: list[CampaignRun], per_pose: Timing) -> Table:
             f"wall time per pose {per_pose.ms()} ms on 2 cores; the emulators run in the same "
             "interpreter, so their CPU and the GIL they hold are part of the wall time but not "
             "of katanad's work",
+            f"all Python threads together: {python.ms()} ms per pose; one GIL serialises them, "
+            "so the wall time per pose cannot go below that sum, whatever the core count",
         ],
     )
     for owner in owners:
@@ -526,12 +537,14 @@ def bus_table() -> tuple[Table, dict[str, Any]]:
             "kbit/s (no stuffing)",
             "load",
             "load, worst-case stuffing",
+            "bus ms per pose, worst case",
         ],
         notes=[
             "bits per frame: 47 + 8n (standard ID, n data bytes) + up to floor((33 + 8n) / 4) "
             "stuff bits; both directions counted",
             "speed 0: moves are instant, the bus is as busy as katanad can make it (an upper "
-            "bound); speed 1: real-time moves, first 6 poses",
+            "bound, which follows the pace of the run; frames and bus time per pose are the "
+            "stable figures); speed 1: real-time moves (100 Hz tracker), first 6 poses",
         ],
     )
     headline: dict[str, Any] = {}
@@ -544,6 +557,7 @@ def bus_table() -> tuple[Table, dict[str, Any]]:
             f"{bits / 1e3:.0f}",
             f"{bits / BITRATE:.1%}",
             f"{stuffed / BITRATE:.1%}",
+            f"{stuffed * run.per_pose_s() / BITRATE * 1e3:.1f}",
         )
         headline[f"bus load {label}"] = stuffed / BITRATE
     return table, headline

@@ -111,8 +111,12 @@ class Table:
         return "\n".join(lines)
 
     def markdown(self) -> str:
+        def cell(text: str) -> str:
+            text = text.replace("|", "\\|")
+            return f"↳ {text.lstrip()}" if text.startswith("  ") else text  # Markdown eats indents
+
         def line(cells: list[str]) -> str:
-            return "| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |"
+            return "| " + " | ".join(cell(c) for c in cells) + " |"
 
         lines = [f"### {self.title}", "", line(self.header)]
         lines.append("|---|" + "---:|" * (len(self.header) - 1))
