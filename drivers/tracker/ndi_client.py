@@ -9,7 +9,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from drivers.tracker.connection import ReconnectingClient
 from drivers.tracker.errors import TrackerError, TrackerTimeoutError
@@ -34,6 +33,7 @@ from drivers.tracker.ndi import (
     decode_reply,
     encode_command,
 )
+from katanad.kinematics.model import FloatArray
 
 _MAX_ASCII_REPLY = 4096
 
@@ -137,13 +137,26 @@ class NdiClient(ReconnectingClient):
         raise TrackerError(f"BX reply has no entry for tool handle {self.handle}")
 
 
+def quaternion_matrix(q: FloatArray) -> FloatArray:
+    """Rotation matrix of a quaternion (q0 qx qy qz, normalised here): the closed form, which
+    for one frame is an order of magnitude cheaper than building a scipy Rotation."""
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
 def _tool_frame(entry: BxHandle) -> TrackerFrame:
     """A BX handle entry as a tracker frame (missing handle: an invalid frame)."""
     frame = int(entry.frame or 0)
     now = time.time()
     if entry.status != HANDLE_VALID or entry.quaternion is None or entry.translation is None:
         return TrackerFrame(frame, now, valid=False, reason=f"tool {entry.handle:02X} missing")
-    rotation = Rotation.from_quat(entry.quaternion, scalar_first=True).as_matrix()
+    rotation = quaternion_matrix(np.array(entry.quaternion))
     return TrackerFrame(
         frame,
         now,

@@ -9,7 +9,6 @@ from pathlib import Path
 from katanad.calibration.influence import influence
 from katanad.interchange.csv import read_joint_angles
 from katanad.kinematics.model import PARAMETER_NAMES
-from katanad.plots import plot_influence
 from katanad.poses.iso9283 import cube_poses
 
 
@@ -36,5 +35,7 @@ def run(args: argparse.Namespace) -> int:
         for name, m, x in zip(PARAMETER_NAMES, result.mean_mm, result.max_mm, strict=True):
             print(f"{name:<10}{m:>10.4f}{x:>10.4f}")
     if args.plot is not None:
+        from katanad.plots import plot_influence  # matplotlib only when a figure is asked for
+
         plot_influence(result, args.plot, int(q.shape[0]))
     return 0

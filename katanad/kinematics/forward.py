@@ -108,9 +108,10 @@ def _walk(
     q, p = _prepare(q_deg, params)
     n = q.shape[0]
 
-    def value(index: int) -> FloatArray:
-        # A column (N, 1) whether params are shared (23,) or per configuration (N, 23).
-        return np.broadcast_to(p[..., index], (n,))[:, None]
+    def value(index: int) -> FloatArray | float:
+        # Shared parameters stay scalars (cheapest to broadcast); per-configuration ones are
+        # a column (N, 1).
+        return float(p[index]) if p.ndim == 1 else p[:, index : index + 1]
 
     x = np.tile([1.0, 0.0, 0.0], (n, 1))
     y = np.tile([0.0, 1.0, 0.0], (n, 1))

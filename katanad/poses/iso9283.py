@@ -28,7 +28,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.stats import qmc
 
 from katanad.kinematics.forward import frame_origins
 from katanad.kinematics.inverse import inverse_kinematics
@@ -152,6 +151,8 @@ def cube_poses(
     rng = np.random.default_rng(seed)
     pitch, roll = _orientation_grid(limits)
     inner = cube.side * (1 - 2 * face_margin)
+    from scipy.stats import qmc  # scipy.stats is slow to import; only pose generation needs it
+
     sampler = qmc.LatinHypercube(d=3, rng=rng)
     chosen_q: list[FloatArray] = []
     chosen_t: list[FloatArray] = []
