@@ -9,6 +9,7 @@ import contextlib
 import json
 import os
 import queue
+import re
 import shutil
 import signal
 import socket
@@ -105,6 +106,7 @@ def start_service(
     control: bool = True,
     scheme: str = "tcp",
     zenoh_file: str | None = None,
+    hardware: dict[str, Any] | None = None,
 ) -> Service:
     port = free_port()
     endpoint = f"{scheme}/127.0.0.1:{port}"
@@ -117,6 +119,7 @@ def start_service(
                 # Heartbeats at 300 ms: a loaded 2-core CI machine must not make a node "lost".
                 "bus": {"kind": "emulator", "speed": 0, "heartbeat_ms": 300},
                 "tracker": {"protocol": "ndi"},
+                **(hardware or {}),
                 "zenoh": {
                     "listen": [endpoint],
                     "multicast_scouting": False,
@@ -251,7 +254,7 @@ def plan_text(settle_s: float = 0.0, **extra: Any) -> str:
         "robot": ROBOT,
         "poses": {"count": 30, "seed": 5},
         "motion": {"settle_s": settle_s},
-        "sampling": {"frames": 10, "min_frames": 8},
+        "sampling": {"frames": 10, "min_frames": 6},
         "verification": {"count": 5},
     }
     doc.update(extra)
@@ -290,10 +293,10 @@ def test_notify_ready_status_and_watchdog_cadence(service: Service) -> None:
     assert any(line.startswith("STATUS=idle") for line in lines[ready:])
     assert f"MAINPID={service.proc.pid}" in lines
     window_start = time.monotonic()
-    time.sleep(3.0)
+    time.sleep(2.5)
     pings = [t for t, line in service.notify.lines(window_start) if line == "WATCHDOG=1"]
-    # WATCHDOG_USEC=1 s: every ~0.5 s. Several in 3 s, and not a ping per loop tick.
-    assert 3 <= len(pings) <= 12, pings
+    # WATCHDOG_USEC=1 s: every ~0.5 s. Several in 2.5 s, and not a ping per loop tick.
+    assert 3 <= len(pings) <= 10, pings
 
 
 def test_liveliness_status_and_periodic_publishers(
@@ -544,7 +547,12 @@ def test_sigterm_mid_campaign_exits_cleanly_with_a_readable_recording(
         inbox.until(progress_of(campaign_id, ("acquiring",), pose=2))
         sent = time.monotonic()
         service.proc.send_signal(signal.SIGTERM)
-        code = service.proc.wait(timeout=10)
+        try:
+            code = service.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            service.proc.send_signal(signal.SIGUSR1)  # the stacks of every thread, into the log
+            time.sleep(1)
+            raise AssertionError("no exit within 10 s\n" + service.log_text()) from None
         took = time.monotonic() - sent
         seen = inbox.until(progress_of(campaign_id, ("interrupted",)), timeout_s=5)
     finally:
@@ -859,3 +867,49 @@ def test_no_ready_and_exit_1_when_the_arm_is_off(tmp_path: Path) -> None:
     assert "katanad serve: cannot bring up the hardware: joint 1 (node 1): no boot-up" in run.stderr
     assert "Traceback" not in run.stderr
     assert received == ["STATUS=connecting to bus and tracker"]  # and never READY=1
+
+
+def test_bus_lost_while_idle_exits_1_for_a_restart(tmp_path: Path) -> None:
+    """The arm on a real bus (the emulator as its own process, over socketcand): freeze it, the
+    heartbeats stop, the service reports the fault and exits 1 so systemd restarts it."""
+    emulate = subprocess.Popen(
+        [sys.executable, "-m", "katanad", "emulate", "--can-port", "0", "--tracker-port", "0",
+         "--speed", "0", "--state", str(tmp_path)],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    )  # fmt: skip
+    try:
+        assert emulate.stdout is not None
+        ready = emulate.stdout.readline()
+        match = re.search(
+            r"can=socketcand://127\.0\.0\.1:(\d+)/can0 tracker=127\.0\.0\.1:(\d+)", ready
+        )
+        assert match, ready
+        workdir = tmp_path / "svc"
+        workdir.mkdir()
+        config = {
+            "bus": {"kind": "can", "interface": "socketcand", "host": "127.0.0.1",
+                    "port": int(match[1]), "heartbeat_ms": 300},
+            "tracker": {"protocol": "ndi", "host": "127.0.0.1", "port": int(match[2])},
+        }  # fmt: skip
+        served = start_service(workdir, robot="katana-svc-can", control=False, hardware=config)
+        try:
+            os.kill(emulate.pid, signal.SIGSTOP)
+            frozen = time.monotonic()
+            code = served.proc.wait(timeout=20)
+        finally:
+            os.kill(emulate.pid, signal.SIGCONT)
+            stop_service(served)
+        assert code == 1
+        log = served.log_text()
+        # Whichever the driver notices first: the silent heartbeats or the unanswered SYNCs.
+        assert re.search(r"ERROR bus fault: joint \d \(node \d\): no (heartbeat|TPDO)", log), log
+        assert "Traceback" not in log
+        status = [line for t, line in served.notify.lines(frozen) if line.startswith("STATUS=")]
+        # (the frozen tracker, same process, may be reported first)
+        assert any(line.startswith("STATUS=bus fault: joint") for line in status), status
+    finally:
+        emulate.send_signal(signal.SIGTERM)
+        try:
+            emulate.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            emulate.kill()

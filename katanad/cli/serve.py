@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import signal
 from pathlib import Path
 from types import FrameType
 
 from katanad.service.config import load_config
 from katanad.service.daemon import Service, configure_logging
+from katanad.service.notify import Notifier
 
 DEFAULT_CONFIG = Path("/etc/katanad/katanad.yaml")
 
@@ -29,11 +31,17 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     configure_logging()
-    service = Service(config)
+    notifier = Notifier()
+    service = Service(config, notifier)
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
         service.request_stop(signal.Signals(signum).name)
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    return service.run()
+    # `systemctl kill -s USR1 katanad`: every thread's stack into the journal, for a hang.
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
+    try:
+        return service.run()
+    finally:
+        notifier.close()

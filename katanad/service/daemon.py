@@ -174,8 +174,11 @@ class Service:
         self.config = config
         self.robot = config.robot
         self.notifier = notifier or Notifier()
-        self._stop = threading.Event()
+        # A plain flag, set from the signal handler: an Event's lock taken in a handler can
+        # deadlock against the main thread that was interrupted inside Event.wait().
+        self._stopping = False
         self._stop_reason = ""
+        self._stop_at: float | None = None
         self._started = time.monotonic()
         self._phase = "starting"
         self._running: _Running | None = None
@@ -190,9 +193,10 @@ class Service:
     # -- lifecycle ---------------------------------------------------------------------------
 
     def request_stop(self, reason: str = "SIGTERM") -> None:
-        """Safe from a signal handler: the main loop notices within one tick."""
+        """Safe from a signal handler (takes no lock): the main loop notices within one tick."""
         self._stop_reason = reason
-        self._stop.set()
+        self._stop_at = time.monotonic()
+        self._stopping = True
 
     def run(self) -> int:
         data = self.config.data_directory
@@ -245,7 +249,12 @@ class Service:
             log.info("ready: %s", self._idle_status())
             code = self._loop(hw, queryables)
             self._shutdown(hw)
-        log.info("stopped")
+        log.info(
+            "stopped%s",
+            f" {time.monotonic() - self._stop_at:.1f} s after {self._stop_reason}"
+            if self._stop_at
+            else "",
+        )
         return code
 
     def _loop(self, hw: Hardware, queryables: Mapping[str, Any]) -> int:
@@ -255,7 +264,7 @@ class Service:
         watchdog = self.notifier.watchdog_interval_s
         now = time.monotonic()
         next_joints, next_tracker, next_watchdog = now + joints_period, now, now
-        while not self._stop.is_set():
+        while not self._stopping:
             now = time.monotonic()
             if watchdog is not None and now >= next_watchdog:
                 self.notifier.watchdog()
@@ -278,7 +287,7 @@ class Service:
             deadlines = [next_joints, next_tracker if tracker_period else next_joints]
             if watchdog is not None:
                 deadlines.append(next_watchdog)
-            self._stop.wait(max(0.0, min(_TICK_S, min(deadlines) - time.monotonic())))
+            time.sleep(max(0.0, min(_TICK_S, min(deadlines) - time.monotonic())))
         return 0
 
     def _shutdown(self, hw: Hardware) -> None:
@@ -297,6 +306,8 @@ class Service:
                 log.warning("campaign still busy after the grace time: quick stop now")
                 self._quick_stop(hw.arm)
                 running.thread.join(2.0)
+            else:
+                log.info("campaign %s: recording closed", running.campaign.campaign_id)
             self._reap(hw)
         self._quick_stop(hw.arm)
 
@@ -618,8 +629,9 @@ class Service:
         outcome = running.outcome
         if running.aborted:
             self._quick_stop(hw.arm)
-        with contextlib.suppress(BusError):
-            hw.arm.model = hw.arm.read_model()  # the calibration stamp/id the arm now holds
+        if not self._stopping:  # shutting down: nobody will ask any more
+            with contextlib.suppress(BusError):
+                hw.arm.model = hw.arm.read_model()  # the calibration stamp/id the arm now holds
         campaign_id = running.campaign.campaign_id
         self._last = {
             "id": campaign_id,

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import socket
+import threading
 from collections.abc import Mapping
 
 
@@ -21,6 +22,7 @@ class Notifier:
         if self._address is not None and self._address.startswith("@"):
             self._address = "\0" + self._address[1:]
         self._socket: socket.socket | None = None
+        self._lock = threading.Lock()  # never taken in a signal handler: none sends from one
         self.watchdog_interval_s: float | None = None
         usec, pid = env.get("WATCHDOG_USEC"), env.get("WATCHDOG_PID")
         if usec and usec.isdigit() and int(usec) > 0 and (not pid or pid == str(os.getpid())):
@@ -36,11 +38,13 @@ class Notifier:
             return
         message = "\n".join(a.replace("\n", " ") for a in assignments).encode("utf-8")
         try:
-            if self._socket is None:
-                self._socket = socket.socket(
-                    socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC
-                )
-            self._socket.sendto(message, self._address)
+            with self._lock:  # the main loop and the campaign worker both report
+                if self._socket is None:
+                    self._socket = socket.socket(
+                        socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC
+                    )
+                    self._socket.settimeout(1.0)  # a stuck manager must not stall the loop
+                self._socket.sendto(message, self._address)
         except OSError:
             pass
 
@@ -57,6 +61,7 @@ class Notifier:
         self.send("STOPPING=1", f"STATUS={status}")
 
     def close(self) -> None:
-        if self._socket is not None:
-            self._socket.close()
-            self._socket = None
+        with self._lock:
+            if self._socket is not None:
+                self._socket.close()
+                self._socket = None
