@@ -165,3 +165,12 @@ def test_a_file_that_is_not_mcap_is_refused(tmp_path: Path) -> None:
     assert done.returncode == 2
     assert "junk.mcap: not an MCAP recording" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize("size", [0, 3])
+def test_a_segment_cut_before_its_header_is_an_empty_recording(tmp_path: Path, size: int) -> None:
+    # SIGKILL between creating a segment and its first flush leaves it empty (or nearly).
+    path = tmp_path / "campaign-002.mcap"
+    path.write_bytes(b"\x89MCAP0\r\n"[:size])
+    recording = read_recording(path)
+    assert recording.poses == [] and recording.truncated == [path]

@@ -307,6 +307,18 @@ class KatanaArm:
             self.check()  # a lost node explains the missing PDO better than a timeout
         raise BusError(missing, "no TPDO after 3 SYNCs")
 
+    def heartbeats(self) -> dict[int, tuple[float | None, int | None]]:
+        """Per node: seconds since its last heartbeat and its NMT state (None if never heard)."""
+        now = time.monotonic()
+        with self._lock:
+            return {
+                node: (
+                    now - self._heartbeat_at[node] if node in self._heartbeat_at else None,
+                    self._nmt_state.get(node),
+                )
+                for node in ALL_NODES
+            }
+
     def read_positions(self) -> JointState:
         """All joint positions at once (one SYNC), as counts and as model angles."""
         self.check()

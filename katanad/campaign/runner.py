@@ -339,9 +339,8 @@ class Campaign:
             self._progress("verifying", outcome.poses_measured, outcome.poses_planned)
             v = self.plan["verification"]
             targets = verification_targets(v["count"], v["seed"], self.plan)
-            outcome.verification = verify(
-                hw, targets, {"new": model, "old": before}, self.plan, rec
-            )
+            models = {"new": model, "old": before}
+            outcome.verification = verify(hw, targets, models, self.plan, rec, self.stop)
             self._event(rec, "verified", outcome.verification.summary())
         from katanad.campaign.report import write_report
 

@@ -5,6 +5,7 @@ compare. This is the number a lab cares about: how well the arm reaches a comman
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,9 +33,11 @@ class Targets:
 
 @dataclass(frozen=True)
 class Verification:
-    """Per model name: the position error (mm) at each target reached."""
+    """Per model name: the position error (mm) at each target reached. ``complete`` is False
+    when a stop request cut it short (the models then have fewer targets each)."""
 
     errors_mm: dict[str, FloatArray]
+    complete: bool = True
 
     def mean(self, model: str) -> float:
         return float(self.errors_mm[model].mean())
@@ -44,8 +47,9 @@ class Verification:
             f"{name}: mean {e.mean():.4f} mm, max {e.max():.4f} mm"
             for name, e in self.errors_mm.items()
         ]
+        cut = "" if self.complete else " (stopped on request)"
         return (
-            f"verification over {len(next(iter(self.errors_mm.values())))} targets: "
+            f"verification over {len(next(iter(self.errors_mm.values()), []))} targets{cut}: "
             + "; ".join(parts)
         )
 
@@ -77,6 +81,7 @@ def verify(
     models: dict[str, FloatArray],
     plan: Plan,
     rec: CampaignRecorder | None = None,
+    stop: threading.Event | None = None,
 ) -> Verification:
     """Reach every target with each model in turn (same order), measure, return the errors.
 
@@ -102,8 +107,11 @@ def verify(
     )
     errors: dict[str, FloatArray] = {}
     for name, result in solved.items():
-        err = []
+        err: list[float] = []
         for i in indices:
+            if stop is not None and stop.is_set():
+                errors[name] = np.array(err)
+                return Verification({k: v for k, v in errors.items() if v.size}, complete=False)
             hw.arm.move_to(result.q[i], timeout_s=plan["motion"]["move_timeout_s"])
             state = hw.arm.read_positions()
             sample = sample_pose(hw.tracker, hw.base, criteria)

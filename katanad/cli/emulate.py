@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import os
 import signal
-import threading
+import time
 from contextlib import ExitStack
 from pathlib import Path
 from types import FrameType
@@ -53,10 +53,12 @@ def run(args: argparse.Namespace) -> int:
         if not 0 <= port <= 65535:
             raise InputError(f"{option} must be 0..65535, got {port}")
     truth = _truth(args.truth)
-    stop = threading.Event()
+    # A plain flag: Event.set() inside a signal handler can deadlock against the main thread's
+    # own Event.wait() (the handler runs on that thread, inside the wait).
+    stop: list[int] = []
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
+        stop.append(signum)
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)
@@ -80,6 +82,6 @@ def run(args: argparse.Namespace) -> int:
             f"state={args.state if args.state else '(RAM only)'}",
             flush=True,
         )
-        while not stop.wait(0.2):
-            pass
+        while not stop:
+            time.sleep(0.2)
     return EXIT_OK

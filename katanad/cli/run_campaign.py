@@ -89,10 +89,7 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
 
     def request_stop(signum: int, _frame: FrameType | None) -> None:
-        print(
-            f"\nkatanad run-campaign: {signal.Signals(signum).name}: stopping after this pose",
-            file=sys.stderr,
-        )
+        # Only set the flag here: the main thread may be in the middle of printing.
         stop.set()
 
     signal.signal(signal.SIGTERM, request_stop)

@@ -21,6 +21,8 @@ from mcap.stream_reader import StreamReader
 from katanad.calibration.problem import Measurements
 from katanad.errors import InputError
 
+_MAGIC = b"\x89MCAP0\r\n"  # the MCAP file magic (spec: 8 bytes)
+
 
 @dataclass
 class Recording:
@@ -46,6 +48,15 @@ class Recording:
 def _read_segment(path: Path, recording: Recording) -> None:
     channels: dict[int, str] = {}
     complete = False
+    try:
+        with path.open("rb") as handle:
+            head = handle.read(len(_MAGIC))
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if len(head) < len(_MAGIC) and _MAGIC.startswith(head):
+        # Killed between creating the segment and its first flush: a recording of nothing.
+        recording.truncated.append(path)
+        return
     try:
         with path.open("rb") as handle:
             # No record can be longer than the file: a corrupted length must not allocate more.

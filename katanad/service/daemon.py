@@ -34,7 +34,7 @@ import yaml
 import zenoh
 
 from drivers.katana.arm import JointState, KatanaArm
-from drivers.katana.cia402 import ALL_NODES, Status
+from drivers.katana.cia402 import Status
 from drivers.katana.errors import BusError
 from drivers.tracker import TrackerError, TrackerFrame
 from katanad import __version__
@@ -369,13 +369,8 @@ class Service:
         now = time.monotonic()
         arm = self._hw.arm
         nodes = []
-        # The driver keeps heartbeat times privately; read them under its own lock.
-        with arm._lock:
-            beats, nmt = dict(arm._heartbeat_at), dict(arm._nmt_state)
         limit = 3 * arm.settings.heartbeat_ms / 1000.0
-        for node in ALL_NODES:
-            age = now - beats[node] if node in beats else None
-            state = nmt.get(node)
+        for node, (age, state) in arm.heartbeats().items():
             nodes.append(
                 {
                     "node": node,
