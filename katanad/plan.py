@@ -356,33 +356,36 @@ class Plan(dict[str, dict[str, Any]]):
         return doc
 
 
-def validate(doc: Any, where: str = "plan") -> Plan:
-    """Check a loaded YAML document against ``SCHEMA``; every key gets a value."""
+Schema = dict[str, list[Key]]
+
+
+def check_sections(schema: Schema, doc: Any, where: str) -> dict[str, dict[str, Any]]:
+    """Check a loaded YAML document against a schema of sections (top-level keys under "");
+    every key gets its value or default. Shared by plans and the service config."""
     if doc is None:
         doc = {}
     if not isinstance(doc, dict):
         raise InputError(f"{where}: expected a mapping of sections, got {_show(doc)}")
-    sections = {s for s in SCHEMA if s}
-    top_keys = {k.name for k in SCHEMA[""]}
+    sections = {s for s in schema if s}
+    top_keys = {k.name for k in schema.get("", [])}
     unknown = sorted(str(k) for k in doc if k not in sections | top_keys)
     if unknown:
         raise InputError(
             f"{where}: {unknown[0]}: unknown key (sections: {', '.join(sorted(sections))})"
         )
-    plan = Plan()
-    for section, keys in SCHEMA.items():
+    checked: dict[str, dict[str, Any]] = {}
+    for section, keys in schema.items():
         given = doc if section == "" else doc.get(section, {})
         if given is None:
             given = {}
         if not isinstance(given, dict):
             raise InputError(f"{where}: {section}: expected a mapping, got {_show(given)}")
         names = {k.name for k in keys}
-        if section:
-            extra = sorted(str(k) for k in given if k not in names)
-            if extra:
-                raise InputError(
-                    f"{where}: {section}.{extra[0]}: unknown key (known: {', '.join(sorted(names))})"
-                )
+        extra = sorted(str(k) for k in given if k not in names) if section else []
+        if extra:
+            raise InputError(
+                f"{where}: {section}.{extra[0]}: unknown key (known: {', '.join(sorted(names))})"
+            )
         values: dict[str, Any] = {}
         for k in keys:
             path = f"{section}.{k.name}" if section else k.name
@@ -395,7 +398,41 @@ def validate(doc: Any, where: str = "plan") -> Plan:
                 raise InputError(
                     f"{where}: {path}: expected {bad.expected}, got {_show(value)}"
                 ) from None
-        plan[section] = values
+        checked[section] = values
+    return checked
+
+
+def check_bus(bus: dict[str, Any], where: str) -> None:
+    """The network rule, for every config that names a bus."""
+    if bus["kind"] == "can" and bus["interface"] == "udp_multicast":
+        raise InputError(
+            f"{where}: bus.interface: udp_multicast leaves this machine; use socketcand or virtual"
+        )
+
+
+def read_yaml(path: Path) -> Any:
+    """A YAML file's document; unreadable or invalid files are an InputError naming them."""
+    try:
+        return yaml.safe_load(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not valid YAML: {exc}") from None
+
+
+def reference_table(schema: Schema) -> str:
+    """Markdown reference of every key of a schema with its default."""
+    lines = ["| key | expected | default | meaning |", "|---|---|---|---|"]
+    for section, keys in schema.items():
+        for k in keys:
+            path = f"{section}.{k.name}" if section else k.name
+            lines.append(f"| `{path}` | {k.expected} | `{json.dumps(k.default)}` | {k.doc} |")
+    return "\n".join(lines)
+
+
+def validate(doc: Any, where: str = "plan") -> Plan:
+    """Check a loaded plan document against ``SCHEMA``; every key gets a value."""
+    plan = Plan(check_sections(SCHEMA, doc, where))
     _cross_checks(plan, where)
     return plan
 
@@ -415,22 +452,13 @@ def _cross_checks(plan: Plan, where: str) -> None:
         raise InputError(
             f"{where}: calibration.holdout: expected a fraction in [0, 0.9), got {plan['calibration']['holdout']}"
         )
-    if plan["bus"]["kind"] == "can" and plan["bus"]["interface"] == "udp_multicast":
-        raise InputError(
-            f"{where}: bus.interface: udp_multicast leaves this machine; use socketcand or virtual"
-        )
+    check_bus(plan["bus"], where)
 
 
 def load_plan(path: Path) -> Plan:
     """Read and validate a plan file. Input files it names (``bus.truth``, ``poses.file``) are
     found relative to the plan's folder; ``output.directory`` relative to where katanad runs."""
-    try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: not valid YAML: {exc}") from None
-    plan = validate(doc, str(path))
+    plan = validate(read_yaml(path), str(path))
     for section, name in (("bus", "truth"), ("poses", "file")):
         if plan[section][name]:
             plan[section][name] = str((path.parent / plan[section][name]).resolve())
@@ -438,10 +466,5 @@ def load_plan(path: Path) -> Plan:
 
 
 def reference() -> str:
-    """Markdown reference of every key with its default (``config/plans/README.md``)."""
-    lines = ["| key | expected | default | meaning |", "|---|---|---|---|"]
-    for section, keys in SCHEMA.items():
-        for k in keys:
-            path = f"{section}.{k.name}" if section else k.name
-            lines.append(f"| `{path}` | {k.expected} | `{json.dumps(k.default)}` | {k.doc} |")
-    return "\n".join(lines)
+    """Markdown reference of every plan key with its default (``config/plans/README.md``)."""
+    return reference_table(SCHEMA)

@@ -15,7 +15,7 @@ from typing import Any
 
 import zenoh
 
-from katanad.errors import FaultError
+from katanad.errors import FaultError, InputError
 
 
 def key(robot: str, suffix: str) -> str:
@@ -27,9 +27,12 @@ def session_config(
     listen: Sequence[str] = (),
     connect: Sequence[str] = (),
     multicast_scouting: bool = False,
+    base: zenoh.Config | None = None,
 ) -> zenoh.Config:
-    """A Zenoh config that goes only where it is told (no multicast unless asked)."""
-    config = zenoh.Config()
+    """A Zenoh config that goes only where it is told (no multicast unless asked). ``base`` (a
+    lab's file with TLS and access control) is kept, but these four settings always win, so a
+    file cannot widen where katanad listens behind its config's back."""
+    config = base or zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("listen/endpoints", json.dumps(list(listen)))
     config.insert_json5("connect/endpoints", json.dumps(list(connect)))
@@ -37,17 +40,29 @@ def session_config(
     return config
 
 
+def zenoh_config(settings: Mapping[str, Any], where: str = "zenoh.config_file") -> zenoh.Config:
+    """The config of a plan's or service's ``zenoh`` section (with its ``config_file``, if any)."""
+    base = None
+    path = settings.get("config_file")
+    if path:
+        try:
+            base = zenoh.Config.from_file(str(path))
+        except (zenoh.ZError, OSError, ValueError) as exc:
+            raise InputError(f"{where}: {path}: not a usable Zenoh config: {exc}") from None
+    return session_config(
+        settings["mode"],
+        settings["listen"],
+        settings["connect"],
+        settings["multicast_scouting"],
+        base,
+    )
+
+
 def open_session(settings: Mapping[str, Any]) -> zenoh.Session:
     """Open a session from a plan's or service's ``zenoh`` section."""
+    config = zenoh_config(settings)
     try:
-        return zenoh.open(
-            session_config(
-                settings["mode"],
-                settings["listen"],
-                settings["connect"],
-                settings["multicast_scouting"],
-            )
-        )
+        return zenoh.open(config)
     except zenoh.ZError as exc:
         raise FaultError(f"zenoh: cannot open a session: {exc}") from None
 

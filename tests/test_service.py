@@ -680,9 +680,9 @@ def make_certificates(directory: Path) -> None:
 
 
 def client_session(endpoint: str, config_file: Path | None) -> zenoh.Session:
-    from katanad.service.config import open_zenoh
+    from katanad.telemetry import open_session
 
-    return open_zenoh(
+    return open_session(
         {
             "mode": "peer",
             "listen": [],

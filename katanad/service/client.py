@@ -17,8 +17,7 @@ from typing import Any
 import zenoh
 
 from katanad.errors import FaultError
-from katanad.service.config import open_zenoh
-from katanad.telemetry import key
+from katanad.telemetry import key, open_session
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
@@ -34,7 +33,7 @@ class ServiceClient:
     ) -> None:
         self.robot = robot
         self.endpoints = list(connect or [DEFAULT_ENDPOINT])
-        self.session = open_zenoh(
+        self.session = open_session(
             {
                 "mode": "peer",
                 "listen": [],

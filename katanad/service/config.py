@@ -8,20 +8,13 @@ texts); the service adds ``zenoh`` (listening on loopback by default), ``service
 
 from __future__ import annotations
 
-import json
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import yaml
-import zenoh
-
 from katanad import plan as plans
-from katanad.errors import FaultError, InputError
 from katanad.plan import (
     Key,
     Plan,
-    _Unexpected,
     boolean,
     choice,
     endpoints,
@@ -30,7 +23,7 @@ from katanad.plan import (
     optional_text,
     text,
 )
-from katanad.telemetry import session_config
+from katanad.telemetry import zenoh_config
 
 DEFAULT_LISTEN = ["tcp/127.0.0.1:7447"]
 
@@ -122,67 +115,17 @@ class ServiceConfig(dict[str, dict[str, Any]]):
         )
 
 
-def _show(value: Any) -> str:
-    return json.dumps(value) if isinstance(value, str | int | float | bool | None) else repr(value)
-
-
 def validate(doc: Any, where: str = "service config") -> ServiceConfig:
     """Check a loaded YAML document against ``SCHEMA``; every key gets a value."""
-    if doc is None:
-        doc = {}
-    if not isinstance(doc, Mapping):
-        raise InputError(f"{where}: expected a mapping of sections, got {_show(doc)}")
-    sections = {s for s in SCHEMA if s}
-    top_keys = {k.name for k in SCHEMA[""]}
-    unknown = sorted(str(k) for k in doc if k not in sections | top_keys)
-    if unknown:
-        raise InputError(
-            f"{where}: {unknown[0]}: unknown key (sections: {', '.join(sorted(sections))})"
-        )
-    config = ServiceConfig()
-    for section, keys in SCHEMA.items():
-        given = doc if section == "" else doc.get(section, {})
-        if given is None:
-            given = {}
-        if not isinstance(given, Mapping):
-            raise InputError(f"{where}: {section}: expected a mapping, got {_show(given)}")
-        names = {k.name for k in keys}
-        if section:
-            extra = sorted(str(k) for k in given if k not in names)
-            if extra:
-                raise InputError(
-                    f"{where}: {section}.{extra[0]}: unknown key (known: {', '.join(sorted(names))})"
-                )
-        values: dict[str, Any] = {}
-        for k in keys:
-            path = f"{section}.{k.name}" if section else k.name
-            value = given.get(k.name, k.default)
-            try:
-                values[k.name] = (
-                    k.check(value) if value is not None or k.default is not None else None
-                )
-            except _Unexpected as bad:
-                raise InputError(
-                    f"{where}: {path}: expected {bad.expected}, got {_show(value)}"
-                ) from None
-        config[section] = values
-    if config["bus"]["kind"] == "can" and config["bus"]["interface"] == "udp_multicast":
-        raise InputError(
-            f"{where}: bus.interface: udp_multicast leaves this machine; use socketcand or virtual"
-        )
+    config = ServiceConfig(plans.check_sections(SCHEMA, doc, where))
+    plans.check_bus(config["bus"], where)
     return config
 
 
 def load_config(path: Path) -> ServiceConfig:
     """Read and validate a config file; ``bus.truth`` is found relative to the file's folder,
     a relative ``service.data_directory`` relative to where katanad runs."""
-    try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: not valid YAML: {exc}") from None
-    config = validate(doc, str(path))
+    config = validate(plans.read_yaml(path), str(path))
     if config["bus"]["truth"]:
         config["bus"]["truth"] = str((path.parent / config["bus"]["truth"]).resolve())
     if config["zenoh"]["config_file"]:
@@ -193,41 +136,6 @@ def load_config(path: Path) -> ServiceConfig:
     return config
 
 
-def zenoh_config(settings: Mapping[str, Any], where: str = "zenoh.config_file") -> zenoh.Config:
-    """The session config: ``config_file`` (if any) with mode, endpoints and scouting set on top,
-    so a lab's TLS and access-control settings live in a Zenoh file and cannot widen where the
-    service listens behind the service config's back."""
-    path = settings.get("config_file")
-    if not path:
-        return session_config(
-            settings["mode"],
-            settings["listen"],
-            settings["connect"],
-            settings["multicast_scouting"],
-        )
-    try:
-        config = zenoh.Config.from_file(str(path))
-    except (zenoh.ZError, OSError, ValueError) as exc:
-        raise InputError(f"{where}: {path}: not a usable Zenoh config: {exc}") from None
-    config.insert_json5("mode", json.dumps(settings["mode"]))
-    config.insert_json5("listen/endpoints", json.dumps(list(settings["listen"])))
-    config.insert_json5("connect/endpoints", json.dumps(list(settings["connect"])))
-    config.insert_json5("scouting/multicast/enabled", json.dumps(settings["multicast_scouting"]))
-    return config
-
-
-def open_zenoh(settings: Mapping[str, Any]) -> zenoh.Session:
-    try:
-        return zenoh.open(zenoh_config(settings))
-    except zenoh.ZError as exc:
-        raise FaultError(f"zenoh: cannot open a session: {exc}") from None
-
-
 def reference() -> str:
     """Markdown reference of every key with its default (``docs/LAB.md``)."""
-    lines = ["| key | expected | default | meaning |", "|---|---|---|---|"]
-    for section, keys in SCHEMA.items():
-        for k in keys:
-            path = f"{section}.{k.name}" if section else k.name
-            lines.append(f"| `{path}` | {k.expected} | `{json.dumps(k.default)}` | {k.doc} |")
-    return "\n".join(lines)
+    return plans.reference_table(SCHEMA)

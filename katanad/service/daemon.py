@@ -43,9 +43,9 @@ from katanad.campaign.lock import RobotLock
 from katanad.campaign.runner import Campaign, Outcome, prepare_directory
 from katanad.errors import FaultError, InputError, KatanadError
 from katanad.plan import Plan, validate
-from katanad.service.config import ServiceConfig, open_zenoh
+from katanad.service.config import ServiceConfig
 from katanad.service.notify import Notifier
-from katanad.telemetry import CampaignTelemetry, key
+from katanad.telemetry import CampaignTelemetry, key, open_session
 
 log = logging.getLogger("katanad.service")
 
@@ -222,7 +222,7 @@ class Service:
                 np.round(state.q_deg, 2).tolist(),
                 self._tracker_name(),
             )
-            session = open_zenoh(self.config["zenoh"])
+            session = open_session(self.config["zenoh"])
             stack.callback(session.close)  # closed last of the Zenoh objects (LIFO)
             self._session = session
             telemetry = _Telemetry(session, self.robot)
