@@ -599,7 +599,7 @@ def test_shipped_configs_validate() -> None:
         ({"poses": {}}, "cfg: poses: unknown key"),
         ({"bus": {"kind": "serial"}}, 'cfg: bus.kind: expected one of emulator, can, got "serial"'),
         (
-            {"zenoh": {"listen": "tcp/0.0.0.0:7447"}},
+            {"zenoh": {"listen": "tcp/127.0.0.1:7447"}},
             "cfg: zenoh.listen: expected a list of zenoh endpoints",
         ),
     ],
