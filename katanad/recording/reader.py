@@ -53,10 +53,12 @@ def _read_segment(path: Path, recording: Recording) -> None:
             head = handle.read(len(_MAGIC))
     except OSError as exc:
         raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    if len(head) < len(_MAGIC) and _MAGIC.startswith(head):
-        # Killed between creating the segment and its first flush: a recording of nothing.
-        recording.truncated.append(path)
-        return
+    if head != _MAGIC:
+        if _MAGIC.startswith(head):
+            # Killed between creating the segment and its first flush: a recording of nothing.
+            recording.truncated.append(path)
+            return
+        raise InputError(f"{path}: not an MCAP recording (no MCAP magic at the start)")
     try:
         with path.open("rb") as handle:
             # No record can be longer than the file: a corrupted length must not allocate more.
@@ -73,9 +75,9 @@ def _read_segment(path: Path, recording: Recording) -> None:
                     complete = True
     except OSError as exc:
         raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except (McapError, EOFError, struct.error, ValueError, UnicodeDecodeError) as exc:
-        if not channels and not complete:
-            raise InputError(f"{path}: not an MCAP recording ({exc})") from None
+    except (McapError, EOFError, struct.error, ValueError, UnicodeDecodeError):
+        # An MCAP file cut or damaged part-way: keep what came before (reported as truncated).
+        pass
     if not complete:
         recording.truncated.append(path)
 
