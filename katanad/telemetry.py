@@ -71,7 +71,6 @@ class CampaignTelemetry:
     """Publishes a campaign's progress, events and result; a no-op when ``session`` is None."""
 
     def __init__(self, session: zenoh.Session | None, robot: str) -> None:
-        self._session = session
         self._publishers: dict[str, zenoh.Publisher] = {}
         if session is not None:
             for suffix in (

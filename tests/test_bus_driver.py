@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from drivers.katana import cia402 as co
-from drivers.katana.arm import ArmSettings, BusConfig, KatanaArm, StoredModel
+from drivers.katana.arm import ArmSettings, KatanaArm, StoredModel
 from drivers.katana.encoding import ENCODER_OFFSET, as_stored, counts_to_model, model_to_counts
 from drivers.katana.errors import (
     BusError,
@@ -202,18 +202,6 @@ def test_emcy_is_reported_with_its_node_and_code(rig: Rig, arm: KatanaArm) -> No
 def test_slow_nodes_still_answer(rig: Rig, arm: KatanaArm) -> None:
     rig.emulator.delay_frames(0.01)  # every frame from the arm 10 ms late
     np.testing.assert_allclose(arm.move_to(TARGET).q_deg, TARGET, atol=0.02)
-
-
-def test_bus_config_from_a_config_section() -> None:
-    bus = BusConfig.from_mapping(
-        {"interface": "socketcand", "channel": "can0", "host": "127.0.0.1", "port": 29536}
-    )
-    assert (bus.interface, bus.channel, bus.bitrate) == ("socketcand", "can0", 1_000_000)
-    assert bus.options == {"host": "127.0.0.1", "port": 29536}
-    with pytest.raises(InputError, match="can: missing key"):
-        BusConfig.from_mapping({"interface": "pcan"}, where="can")
-    with pytest.raises(InputError, match=r"bus\.bitrate"):
-        BusConfig.from_mapping({"interface": "pcan", "channel": "PCAN_USBBUS1", "bitrate": "fast"})
 
 
 def test_bad_velocity_is_refused(rig: Rig, arm: KatanaArm) -> None:

@@ -88,3 +88,38 @@ def test_unwritable_output_is_refused_before_anything_moves(tmp_path: Path) -> N
     blocker.write_text("not a directory")
     with pytest.raises(InputError, match="not writable"):
         prepare_directory(blocker / "campaign")
+
+
+def test_a_can_plan_names_its_python_can_bus() -> None:
+    from katanad.campaign.hardware import bus_config
+    from katanad.plan import validate
+
+    socketcand = bus_config(
+        validate(
+            {"bus": {"kind": "can", "interface": "socketcand", "host": "127.0.0.1", "port": 29536}}
+        )
+    )
+    assert (socketcand.interface, socketcand.channel, socketcand.bitrate) == (
+        "socketcand",
+        "can0",
+        1_000_000,
+    )
+    assert socketcand.options == {"host": "127.0.0.1", "port": 29536}
+    pcan = bus_config(
+        validate(
+            {
+                "bus": {
+                    "kind": "can",
+                    "interface": "pcan",
+                    "channel": "PCAN_USBBUS1",
+                    "bitrate": 500_000,
+                }
+            }
+        )
+    )
+    assert (pcan.interface, pcan.channel, pcan.bitrate, dict(pcan.options)) == (
+        "pcan",
+        "PCAN_USBBUS1",
+        500_000,
+        {},
+    )

@@ -71,23 +71,6 @@ class BusConfig:
     bitrate: int = 1_000_000
     options: Mapping[str, Any] = field(default_factory=dict)
 
-    @classmethod
-    def from_mapping(cls, values: Mapping[str, Any], where: str = "bus") -> BusConfig:
-        """From a config section ``{interface, channel, bitrate, ...}``: keys other than the
-        first three are python-can options (``host``, ``port``, ...)."""
-        known = {"interface", "channel", "bitrate"}
-        missing = sorted({"interface", "channel"} - set(values))
-        if missing:
-            raise InputError(f"{where}: missing key(s) {', '.join(missing)}")
-        try:
-            bitrate = int(values.get("bitrate", 1_000_000))
-        except (TypeError, ValueError) as exc:
-            raise InputError(
-                f"{where}.bitrate: expected an integer, got {values['bitrate']!r}"
-            ) from exc
-        options = {k: v for k, v in values.items() if k not in known}
-        return cls(str(values["interface"]), str(values["channel"]), bitrate, options)
-
 
 @dataclass(frozen=True)
 class ArmSettings:

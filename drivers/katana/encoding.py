@@ -65,9 +65,6 @@ def _soft_limits() -> IntArray:
 #: Software position limits (0x607D) per joint in counts, rows = joints, columns = (min, max).
 SOFT_LIMITS_COUNTS: IntArray = _soft_limits()
 
-#: The 0x2100 record's sub-indices 1..5, in order.
-LINK_SLOTS: tuple[str, ...] = ("alpha", "a", "theta", "d", "beta")
-
 
 def _slot_indices() -> dict[int, tuple[int | None, ...]]:
     """Per node, the parameter-vector index each 0x2100 slot holds (None: no such parameter)."""

@@ -26,7 +26,6 @@ from drivers.tracker.ndi import (
     PHSR_NOT_INITIALISED,
     BxHandle,
     BxReply,
-    PortHandle,
     bx_body_length,
     decode_bx,
     decode_phsr,
@@ -67,10 +66,6 @@ class NdiClient(ReconnectingClient):
     def command(self, name: str, params: str = "") -> str:
         """Send one ASCII command and return its reply payload (``ERRORxx`` raises)."""
         return self._call(lambda: self._command(name, params))
-
-    def port_handles(self, option: int = 0) -> list[PortHandle]:
-        """PHSR: the port handles and their status (``option`` selects which, 00-04)."""
-        return decode_phsr(self.command("PHSR", f"{option:02X}"))
 
     def bx(self) -> BxReply:
         """One BX poll with this client's reply options."""

@@ -9,14 +9,11 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
-
-Convention = Literal["mdh", "hayati"]
 
 
 @dataclass(frozen=True)
@@ -24,12 +21,11 @@ class Link:
     """One link transform from frame i-1 to frame i and where its parameters sit in the vector."""
 
     joint: int  # 1..6; joint 6 is inactive (theta6 = 0)
-    convention: Convention
     alpha: int  # index of alpha_{i-1}
     a: int  # index of a_{i-1}
     theta: int | None  # index of the theta_i zero offset (None for the inactive joint 6)
-    d: int | None  # index of d_i (modified DH only)
-    beta: int | None  # index of beta_{i-1} (Hayati only)
+    d: int | None  # index of d_i: modified DH, Rx(alpha) Tx(a) Rz(theta) Tz(d)
+    beta: int | None  # index of beta_{i-1}: Hayati, Rx(alpha) Ry(beta) Tx(a) Rz(theta)
 
 
 PARAMETER_NAMES: tuple[str, ...] = (
@@ -43,13 +39,14 @@ PARAMETER_NAMES: tuple[str, ...] = (
 N_PARAMETERS = len(PARAMETER_NAMES)
 INDEX = {name: i for i, name in enumerate(PARAMETER_NAMES)}
 
+#: Modified DH for joints 1, 2, 5, 6 (d given, no beta); Hayati for 3, 4 (beta given, no d).
 LINKS: tuple[Link, ...] = (
-    Link(1, "mdh", INDEX["alpha0"], INDEX["a0"], INDEX["theta1"], INDEX["d1"], None),
-    Link(2, "mdh", INDEX["alpha1"], INDEX["a1"], INDEX["theta2"], INDEX["d2"], None),
-    Link(3, "hayati", INDEX["alpha2"], INDEX["a2"], INDEX["theta3"], None, INDEX["beta2"]),
-    Link(4, "hayati", INDEX["alpha3"], INDEX["a3"], INDEX["theta4"], None, INDEX["beta3"]),
-    Link(5, "mdh", INDEX["alpha4"], INDEX["a4"], INDEX["theta5"], INDEX["d5"], None),
-    Link(6, "mdh", INDEX["alpha5"], INDEX["a5"], None, INDEX["d6"], None),
+    Link(1, INDEX["alpha0"], INDEX["a0"], INDEX["theta1"], INDEX["d1"], None),
+    Link(2, INDEX["alpha1"], INDEX["a1"], INDEX["theta2"], INDEX["d2"], None),
+    Link(3, INDEX["alpha2"], INDEX["a2"], INDEX["theta3"], None, INDEX["beta2"]),
+    Link(4, INDEX["alpha3"], INDEX["a3"], INDEX["theta4"], None, INDEX["beta3"]),
+    Link(5, INDEX["alpha4"], INDEX["a4"], INDEX["theta5"], INDEX["d5"], None),
+    Link(6, INDEX["alpha5"], INDEX["a5"], None, INDEX["d6"], None),
 )
 
 #: True where the parameter is an angle (degrees), False where it is a length (mm).

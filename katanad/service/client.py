@@ -92,13 +92,6 @@ class ServiceClient:
             )
         return self.query(f"control/{action}", payload)
 
-    def alive(self, timeout_s: float = 2.0) -> bool:
-        """Whether the service's liveliness token ``katana/<robot>/alive`` is present."""
-        token = key(self.robot, "alive")
-        return any(
-            r.ok is not None for r in self.session.liveliness().get(token, timeout=timeout_s)
-        )
-
 
 def follow_campaign(
     client: ServiceClient,
