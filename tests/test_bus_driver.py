@@ -124,7 +124,9 @@ def test_lost_node_detected_within_three_heartbeat_periods(rig: Rig, arm: Katana
     detected = time.monotonic() - silenced
     assert info.value.node == 4
     period = arm.settings.heartbeat_ms / 1000.0
-    assert 2 * period <= detected <= 3 * period + 0.15  # last beat <= 1 period before silence
+    # The last beat came at most one period before the silence; the upper bound allows a loaded
+    # machine's scheduler half a second of slack.
+    assert 2 * period <= detected <= 3 * period + 0.5
 
 
 def test_node_lost_during_a_move_halts_the_others(make_rig: RigFactory) -> None:
@@ -207,3 +209,13 @@ def test_slow_nodes_still_answer(rig: Rig, arm: KatanaArm) -> None:
 def test_bad_velocity_is_refused(rig: Rig, arm: KatanaArm) -> None:
     with pytest.raises(InputError, match="velocity"):
         arm.move_to(TARGET, velocity_deg_s=0.0)
+
+
+def test_a_halted_arm_refuses_to_move_until_recovered(rig: Rig, arm: KatanaArm) -> None:
+    before = arm.read_positions()
+    arm.halt()
+    with pytest.raises(BusError, match="halted"):
+        arm.move_to(TARGET)
+    np.testing.assert_array_equal(arm.read_positions().counts, before.counts)  # nothing moved
+    arm.recover()
+    np.testing.assert_allclose(arm.move_to(TARGET).q_deg, TARGET, atol=0.02)

@@ -83,7 +83,7 @@ def test_lm_recovers_the_injected_errors_within_their_standard_errors(
     calibration, _ = simulated
     result = identify(calibration)
     for name in result.identifiability.identified:
-        if name == "d5":  # carries alpha5's effect: d5 + d6 * rad(alpha5 - 90)
+        if name == "d5":  # carries alpha5's effect: d5 - d6 * rad(alpha5 - 90)
             truth = table2_truth[INDEX["d5"]] - 200.0 * np.radians(
                 table2_truth[INDEX["alpha5"]] - 90.0
             )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -40,6 +41,9 @@ def test_brake_stops_at_v_squared_over_two_d() -> None:
 def test_clock_speed() -> None:
     assert Clock(0).since(123.0) == math.inf
     fast = Clock(1000.0)
-    assert fast.since(0.0) >= 0.0
+    t0, wall0 = fast.now(), time.monotonic()
+    time.sleep(0.05)
+    emulated, wall = fast.since(t0), time.monotonic() - wall0
+    assert emulated == pytest.approx(1000.0 * wall, rel=0.05)  # time runs 1000x faster
     with pytest.raises(ValueError, match="speed"):
         Clock(-1.0)

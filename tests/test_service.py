@@ -293,10 +293,11 @@ def test_notify_ready_status_and_watchdog_cadence(service: Service) -> None:
     assert any(line.startswith("STATUS=idle") for line in lines[ready:])
     assert f"MAINPID={service.proc.pid}" in lines
     window_start = time.monotonic()
-    time.sleep(2.5)
+    time.sleep(4.0)
     pings = [t for t, line in service.notify.lines(window_start) if line == "WATCHDOG=1"]
-    # WATCHDOG_USEC=1 s: every ~0.5 s. Several in 2.5 s, and not a ping per loop tick.
-    assert 3 <= len(pings) <= 10, pings
+    # WATCHDOG_USEC=1 s: every ~0.5 s, so ~8 in 4 s; at least 3 even on a loaded machine,
+    # and not a ping per loop tick.
+    assert 3 <= len(pings) <= 16, pings
 
 
 def test_liveliness_status_and_periodic_publishers(

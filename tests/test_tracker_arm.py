@@ -35,7 +35,9 @@ def test_tracker_reports_the_moved_arm_where_the_truth_model_puts_it() -> None:
                 read = arm.move_to(q).q_deg
                 sample = sample_pose(client, PAPER_BASE, SamplingCriteria(frames=30))
                 truth = forward_kinematics(emulator.true_joint_angles()[None], TRUTH.params)
-                np.testing.assert_allclose(sample.position, truth.position[0], atol=0.006)
+                # 30 frames of sigma 0.01 mm / sqrt(3): 5 sigma of the mean is about 0.005 mm,
+                # plus the encoder-quantisation of the true angles.
+                np.testing.assert_allclose(sample.position, truth.position[0], atol=0.01)
                 np.testing.assert_allclose(sample.rotation, truth.rotation[0], atol=3e-4)
                 # From the encoder reading, the truth model lands within quantisation, while the
                 # nominal one misses by what calibration has to find (>> the 0.006 mm noise).

@@ -216,7 +216,9 @@ def headline_table(h: dict[str, Any]) -> Table:
     for key, value in h.items():
         if key.startswith("bus load"):
             table.add(
-                f"CAN {key}, worst-case stuffing", f"{value:.1%}", "< 30% " + _met(value < 0.3)
+                f"CAN {key}, worst-case stuffing",
+                f"{value:.1%}",
+                "< 30% " + _met(value < 0.3),
             )
         if key.startswith("rss katanad"):
             table.add(f"peak RSS, {key[4:]}", f"{value:.0f} MiB", "-")

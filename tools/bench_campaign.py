@@ -59,7 +59,6 @@ ROOT = Path(__file__).resolve().parents[1]
 DEMO_PLAN = ROOT / "config" / "plans" / "demo.yaml"
 BITRATE = 1_000_000
 TARGET_MS_PER_POSE = 20.0
-TARGET_BUS_LOAD = 0.30
 
 
 def plan_document(poses: int = 118, speed: float = 0.0) -> dict[str, Any]:

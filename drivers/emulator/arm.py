@@ -543,14 +543,6 @@ class ArmEmulator:
         with self._lock:
             self.faults.refused_writes.add((node_id, index))
 
-    def clear_faults(self) -> None:
-        """Undo every injected fault except silenced nodes (those stay dead until restart)."""
-        with self._lock:
-            self.faults.drops.clear()
-            self.faults.delay_s = 0.0
-            self.faults.refused_writes.clear()
-            self.faults.collisions.clear()
-
     def motion_record(self, joint: int) -> MotionRecord:
         """The last move the joint started (emulated time), for checking synchronised moves."""
         with self._lock:

@@ -84,6 +84,7 @@ class ArmSettings:
     acceleration_deg_s2: float = 80.0
     following_error_deg: float = 2.0  # 0x6065 window: the collision threshold
     move_timeout_s: float = 60.0
+    arrival_window_counts: int = 10  # a settled joint this close to its target has arrived
 
 
 @dataclass(frozen=True)
@@ -129,6 +130,7 @@ class KatanaArm:
         self._nmt_state: dict[int, int] = {}
         self._booted: set[int] = set()
         self._referenced: set[int] = set()
+        self._halted = False
         self._emcy: list[tuple[int, EmcyError]] = []
         self._samples: dict[int, _Sample] = {}
         self._closed = False
@@ -271,7 +273,8 @@ class KatanaArm:
         """One SYNC, and the TPDOs (position + statusword) that answer it within the timeout."""
         with self._lock:
             self._samples.clear()
-        self._network.sync.transmit()
+        with self._transmit("SYNC"):
+            self._network.sync.transmit()
         deadline = time.monotonic() + self.settings.sync_timeout_s
         with self._lock:
             while len(self._samples) < N_JOINTS and time.monotonic() < deadline:
@@ -317,16 +320,31 @@ class KatanaArm:
             if targets is not None:
                 rpdo["Target position"].raw = int(targets[joint - 1])
             rpdo["Controlword"].raw = controlword
-            rpdo.transmit()
+            with self._transmit(f"RPDO to joint {joint}"):
+                rpdo.transmit()
         self._sync_round()
+
+    @contextmanager
+    def _transmit(self, what: str) -> Iterator[None]:
+        """An adapter that refuses a frame (ENOBUFS, bus-off) is a bus fault, not a crash."""
+        try:
+            yield
+        except (can.CanError, OSError) as exc:
+            raise BusError(None, f"cannot send {what}: {exc}") from exc
 
     def stop(self) -> None:
         """Quick-stop all joints: each brakes and holds (a later move re-enables them)."""
         self._send_control(Control.QUICK_STOP)
 
+    def halt(self) -> None:
+        """Quick-stop and latch: every later move is refused until ``recover()``, so a thread
+        still running a campaign cannot lift the stop another thread asked for."""
+        self._halted = True
+        self.stop()
+
     def _halt_and_raise(self, exc: BaseException) -> None:
         """Leave the arm holding, whatever else is wrong, then report ``exc``."""
-        with suppress(can.CanError, OSError, RuntimeError):  # the bus itself may be the fault
+        with suppress(BusError, can.CanError, OSError, RuntimeError):  # the bus may be the fault
             self.stop()
         raise exc
 
@@ -356,6 +374,8 @@ class KatanaArm:
         speed = self.settings.velocity_deg_s if velocity_deg_s is None else velocity_deg_s
         if not speed > 0:
             raise InputError(f"velocity must be > 0 deg/s, got {speed}")
+        if self._halted:
+            raise BusError(None, "the arm was halted; recover() before moving again")
         self.check()
         self._require_homed()
         start = self._sample()
@@ -372,9 +392,25 @@ class KatanaArm:
                 sdo[od.PROFILE_ACCELERATION].raw = max(1, round(accel[i] * cpd[i]))
                 sdo[od.PROFILE_DECELERATION].raw = max(1, round(accel[i] * cpd[i]))
         start_cw = Control.ENABLE_OPERATION | Control.NEW_SET_POINT | Control.CHANGE_IMMEDIATELY
-        self._send_control(start_cw, model_to_counts(q))
-        self._send_control(Control.ENABLE_OPERATION)  # set-point handshake: bit 4 back to 0
-        return self._wait(lambda s: s.target_reached, timeout_s, "move")
+        targets = model_to_counts(q)
+        window = self.settings.arrival_window_counts
+        try:
+            self._send_control(start_cw, targets)
+            self._send_control(Control.ENABLE_OPERATION)  # set-point handshake: bit 4 back to 0
+        except BaseException as exc:  # the move may have started: hold, whatever went wrong
+            self._halt_and_raise(exc)
+        # Arrived means target reached *at this target*: a joint that missed its RPDO still
+        # reports target reached at the old one.
+        state = self._wait(lambda s: s.target_reached, timeout_s, "move")
+        off = np.abs(state.counts - targets) > window
+        if np.any(off):
+            j = int(np.argmax(off))
+            self._halt_and_raise(
+                BusError(
+                    j + 1, f"stopped {int(state.counts[j] - targets[j])} counts from its target"
+                )
+            )
+        return state
 
     def _wait(
         self, done: Callable[[JointState], bool], timeout_s: float | None, what: str
@@ -385,7 +421,7 @@ class KatanaArm:
             try:
                 self.check()
                 state = self._sample()
-            except BusError as exc:
+            except BaseException as exc:  # Ctrl-C included: the arm is left holding
                 self._halt_and_raise(exc)
             faulted = state.status & (Status.FAULT | Status.FOLLOWING_ERROR)
             if np.any(faulted):
@@ -422,6 +458,7 @@ class KatanaArm:
                     sdo[od.CONTROLWORD].raw = command
         with self._lock:
             self._emcy.clear()
+        self._halted = False
         self.check()
 
     # -- homing (mechanical-stop calibration) ------------------------------------------------
@@ -468,10 +505,12 @@ class KatanaArm:
             def attained(state: JointState, i: int = index) -> bool:
                 return bool(state.status[i] & Status.SET_POINT_ACK)
 
-            self._wait(attained, timeout_s, "homing")
-            with self._sdo_fault(joint, "homing end"):
-                sdo[od.CONTROLWORD].raw = Control.ENABLE_OPERATION
-                sdo[od.MODE].raw = od.MODE_PROFILE_POSITION
+            try:
+                self._wait(attained, timeout_s, "homing")
+            finally:  # a failed homing must not leave the drive in homing mode
+                with self._sdo_fault(joint, "homing end"):
+                    sdo[od.CONTROLWORD].raw = Control.ENABLE_OPERATION
+                    sdo[od.MODE].raw = od.MODE_PROFILE_POSITION
         self._require_homed()
         return self._sample()
 
@@ -534,6 +573,9 @@ class KatanaArm:
             restored = self._restore(before, touched, stored)
             outcome = "previous parameters restored" if restored else "RESTORE FAILED"
             raise ParameterWriteError(exc.node, f"{exc.detail}; {outcome}") from exc
+        except BaseException:  # Ctrl-C or a crash half-way: never leave a mixed set behind
+            self._restore(before, touched, stored)
+            raise
         self.model = self.read_model()
         return self.model
 

@@ -93,10 +93,9 @@ def solve_per_pose(
         per_pose = np.tile(x, (n, 1))
         gain, weights = 1.0, np.ones((n, free.size))
         if weighted:
-            # Influence vector of each pose at this pass's start, over the identified parameters.
-            kin = free[free < N_PARAMETERS]
-            k = influence(data.q_deg, x[:N_PARAMETERS]).displacement_mm[:, kin]
-            weights = k / k.max(axis=1, keepdims=True)
+            # Each pose's influence vector k (relative to its most influential parameter of all
+            # 23, DESIGN section 3) at this pass's start, for the parameters identified.
+            weights = influence(data.q_deg, x[:N_PARAMETERS]).k[:, free[free < N_PARAMETERS]]
             gain = options.gain
         active = np.ones(n, dtype=bool)
         for _ in range(options.max_iterations):

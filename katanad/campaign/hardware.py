@@ -10,6 +10,7 @@ the hardware, not for the driver.
 from __future__ import annotations
 
 import contextlib
+import time
 import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -18,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
+from drivers.katana.arm import ArmSettings, BusConfig, JointState, KatanaArm
 from drivers.tracker import (
     DEFAULT_GEOMETRY,
     BaseTransform,
@@ -28,6 +29,7 @@ from drivers.tracker import (
     NdiClient,
 )
 from katanad.calibration.problem import rotation_vector_matrix
+from katanad.errors import FaultError
 from katanad.plan import Plan
 
 DEFAULT_TRUTH = Path(__file__).resolve().parents[2] / "config" / "emulator" / "paper-table2.yaml"
@@ -72,6 +74,23 @@ def bus_config(plan: Plan) -> BusConfig:
     if bus["interface"] == "socketcand":
         options = {"host": bus["host"] or "127.0.0.1", "port": bus["port"]}
     return BusConfig(bus["interface"], bus["channel"], bus["bitrate"], options)
+
+
+_SETTLE_READS = 20
+
+
+def settle(arm: KatanaArm, plan: Plan) -> JointState:
+    """Wait ``motion.settle_s``, then until two consecutive encoder reads agree within
+    ``motion.settle_counts``: what is recorded is where the arm actually stands."""
+    time.sleep(plan["motion"]["settle_s"])
+    tolerance = plan["motion"]["settle_counts"]
+    state = arm.read_positions()
+    for _ in range(_SETTLE_READS):
+        again = arm.read_positions()
+        if np.all(np.abs(again.counts - state.counts) <= tolerance):
+            return again
+        state = again
+    raise FaultError(f"encoders did not settle within {tolerance} counts")
 
 
 def _tracker_client(plan: Plan, host: str, port: int) -> FrameSource:

@@ -14,7 +14,7 @@ import tempfile
 from pathlib import Path
 from typing import IO
 
-from katanad.errors import FaultError
+from katanad.errors import FaultError, InputError
 
 
 def lock_directory() -> Path:
@@ -35,7 +35,12 @@ class RobotLock:
         self._handle: IO[str] | None = None
 
     def __enter__(self) -> RobotLock:
-        handle = self.path.open("a+", encoding="utf-8")
+        try:
+            handle = self.path.open("a+", encoding="utf-8")
+        except OSError as exc:
+            raise InputError(
+                f"lock {self.path}: cannot open: {exc.strerror or exc} (KATANAD_LOCK_DIR?)"
+            ) from None
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

@@ -42,8 +42,12 @@ def candidate_names(plan: Plan) -> list[str]:
 
 
 def motion_of(plan: Plan) -> Motion:
+    """The profile limits moves are planned with, as the driver runs them: the joint that
+    travels furthest moves at the slowest joint's velocity and acceleration, the others are
+    scaled to arrive with it."""
     m = plan["motion"]
-    return Motion(np.array(m["velocity_deg_s"]), np.array(m["acceleration_deg_s2"]))
+    velocity, acceleration = min(m["velocity_deg_s"]), min(m["acceleration_deg_s2"])
+    return Motion(np.full(5, velocity), np.full(5, acceleration))
 
 
 def _stacked_jacobian(q: FloatArray, names: list[str]) -> FloatArray:

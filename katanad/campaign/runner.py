@@ -40,11 +40,11 @@ from drivers.tracker import (
 )
 from katanad import __version__
 from katanad.calibration.identify import CalibrationResult, Options, identify
-from katanad.campaign.hardware import Hardware, connect
+from katanad.campaign.hardware import Hardware, connect, settle
 from katanad.campaign.lock import RobotLock
 from katanad.campaign.poses import PosePlan, candidate_names, plan_poses
 from katanad.campaign.verify import Verification, verification_targets, verify
-from katanad.errors import FaultError, InputError
+from katanad.errors import InputError, KatanadError
 from katanad.interchange.params import write_parameters
 from katanad.kinematics.forward import euler_zxz
 from katanad.kinematics.model import FloatArray, parameters_to_mapping
@@ -54,7 +54,6 @@ from katanad.recording.writer import CampaignRecorder
 from katanad.telemetry import CampaignTelemetry
 
 _MIN_FREE_BYTES = 50 * 2**20
-_SETTLE_READS = 20
 
 
 class StopRequested(Exception):  # noqa: N818 - a request, not an error
@@ -119,6 +118,7 @@ class Campaign:
         self.campaign_id = directory.name
         self._started = time.monotonic()
         self._last_error: str | None = None
+        self._resumed_at = 0  # poses already measured by earlier runs of this campaign
 
     # -- entry points ------------------------------------------------------------------------
 
@@ -185,10 +185,14 @@ class Campaign:
                 self._hold(hw.arm)
                 outcome.message = str(exc)
                 self._event(rec, "interrupted", f"{exc}; the arm holds; resume to continue")
-            except FaultError as exc:
+            except KatanadError as exc:  # e.g. too few poses left to calibrate
                 self._hold(hw.arm)
                 outcome.status, outcome.message = "failed", str(exc)
                 self._event(rec, "failed", str(exc))
+            except Exception as exc:  # a bug must still leave the arm holding and the file whole
+                self._hold(hw.arm)
+                outcome.status, outcome.message = "failed", f"internal error: {exc!r}"
+                self._event(rec, "failed", outcome.message)
             phase = outcome.status if outcome.status in ("done", "failed") else "interrupted"
             outcome.status = phase
             self._progress(phase, outcome.poses_measured, len(poses.q_deg))
@@ -211,6 +215,7 @@ class Campaign:
             outlier_sigmas=sampling["outlier_sigma"],
             timeout_s=max(2.0, 0.2 * sampling["frames"]),
         )
+        self._resumed_at = next((i for i in range(total) if i not in done), total)
         for index in range(total):
             if index in done:
                 continue
@@ -246,7 +251,7 @@ class Campaign:
                 hw.arm.recover()
                 self._last_error = str(exc)
                 return None
-            state = self._settle(hw.arm)
+            state = settle(hw.arm, self.plan)
             frames = collect_frames(hw.tracker, criteria.frames, criteria.timeout_s)
             for message in _frame_messages(frames):
                 rec.write("/tracker/frames", message)
@@ -263,19 +268,6 @@ class Campaign:
             self.telemetry.publish("state/joints", _joint_message(state))
             return state, sample
         return None
-
-    def _settle(self, arm: KatanaArm) -> JointState:
-        """Wait ``settle_s``, then until two consecutive encoder reads agree within the plan's
-        count tolerance: the recorded angles are where the arm actually stands."""
-        time.sleep(self.plan["motion"]["settle_s"])
-        tolerance = self.plan["motion"]["settle_counts"]
-        state = arm.read_positions()
-        for _ in range(_SETTLE_READS):
-            again = arm.read_positions()
-            if np.all(np.abs(again.counts - state.counts) <= tolerance):
-                return again
-            state = again
-        raise FaultError(f"encoders did not settle within {tolerance} counts")
 
     def _finish(
         self, hw: Hardware, rec: CampaignRecorder, before: FloatArray, outcome: Outcome
@@ -405,7 +397,9 @@ class Campaign:
 
     def _progress(self, phase: str, pose: int, poses: int) -> None:
         elapsed = time.monotonic() - self._started
-        eta = elapsed / pose * (poses - pose) if pose and phase == "acquiring" else None
+        # The rate of this run only: a resumed campaign starts with poses it did not measure now.
+        fresh = pose - self._resumed_at
+        eta = elapsed / fresh * (poses - pose) if fresh > 0 and phase == "acquiring" else None
         payload = {
             "campaign_id": self.campaign_id,
             "phase": phase,

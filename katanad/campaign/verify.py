@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.tracker import SamplingCriteria, sample_pose
-from katanad.campaign.hardware import Hardware
+from katanad.campaign.hardware import Hardware, settle
 from katanad.campaign.poses import motion_of
 from katanad.errors import FaultError
 from katanad.kinematics.inverse import inverse_kinematics
@@ -113,7 +113,7 @@ def verify(
                 errors[name] = np.array(err)
                 return Verification({k: v for k, v in errors.items() if v.size}, complete=False)
             hw.arm.move_to(result.q[i], timeout_s=plan["motion"]["move_timeout_s"])
-            state = hw.arm.read_positions()
+            state = settle(hw.arm, plan)
             sample = sample_pose(hw.tracker, hw.base, criteria)
             e = float(np.linalg.norm(sample.position - targets.position_mm[i]))
             err.append(e)

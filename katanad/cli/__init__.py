@@ -7,6 +7,7 @@ one-line message on stderr and its exit code (2 bad input, 1 fault), never a tra
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 from types import ModuleType
@@ -52,6 +53,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     except KeyboardInterrupt:
         print(f"katanad {args.command}: interrupted", file=sys.stderr)
+        return EXIT_FAULT
+    except Exception as exc:  # a bug: one line for the operator, the traceback on request
+        if os.environ.get("KATANAD_DEBUG"):
+            raise
+        print(
+            f"katanad {args.command}: internal error: {exc!r} (KATANAD_DEBUG=1 shows the traceback)",
+            file=sys.stderr,
+        )
         return EXIT_FAULT
 
 

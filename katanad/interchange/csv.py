@@ -138,7 +138,11 @@ def write_measurements(path: Path, data: Measurements, split: tuple[str, ...] = 
         header += ORIENTATION_COLUMNS
     if split:
         header.append("split")
-    with path.open("w", newline="", encoding="utf-8") as handle:
+    try:
+        handle = path.open("w", newline="", encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write: {exc.strerror or exc}") from None
+    with handle:
         writer = csv.writer(handle)
         writer.writerow(header)
         for i in range(len(data)):

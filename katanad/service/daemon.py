@@ -50,7 +50,6 @@ from katanad.telemetry import CampaignTelemetry, key, open_session
 log = logging.getLogger("katanad.service")
 
 _TICK_S = 0.02  # the longest the main loop sleeps: query latency, signal latency
-_FINAL = ("done", "failed", "interrupted")
 
 
 def configure_logging(level: int = logging.INFO) -> None:
@@ -304,8 +303,9 @@ class Service:
             running.thread.join(self.config["service"]["shutdown_grace_s"])
             if running.thread.is_alive():
                 log.warning("campaign still busy after the grace time: quick stop now")
-                self._quick_stop(hw.arm)
-                running.thread.join(2.0)
+                # Latched: the campaign thread's next move is refused, not a lifted stop.
+                self._quick_stop(hw.arm, latch=True)
+                running.thread.join(5.0)
             else:
                 log.info("campaign %s: recording closed", running.campaign.campaign_id)
             self._reap(hw)
@@ -647,9 +647,9 @@ class Service:
         )
         self.notifier.status(f"idle; campaign {campaign_id}: {self._last['status']}")
 
-    def _quick_stop(self, arm: KatanaArm) -> None:
+    def _quick_stop(self, arm: KatanaArm, latch: bool = False) -> None:
         try:
-            arm.stop()
+            arm.halt() if latch else arm.stop()
         except (BusError, OSError, RuntimeError) as exc:
             log.error("quick stop failed: %s", exc)
             return
