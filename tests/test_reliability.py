@@ -260,3 +260,18 @@ def test_unwritable_output_directory_is_refused_before_anything_moves(tmp_path: 
     )  # fmt: skip
     assert done.returncode == 2
     assert "not writable" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_a_campaign_left_with_too_few_poses_fails_cleanly(tmp_path: Path) -> None:
+    plan = small_plan(poses={"count": 20}, sampling={"frames": 8, "min_frames": 6, "retries": 0})
+    with connect(plan) as hw:
+        emu = hw.tracker_emulator
+        emu.config = dataclasses.replace(emu.config, occluded_markers=frozenset({0}))  # all poses
+        outcome = Campaign(plan, tmp_path / "c", echo=lambda _: None).run(hw)
+        states = {drive.state for drive in hw.emulator.drives.values()}
+    assert outcome.status == "failed"
+    assert "no completed pose" in outcome.message
+    assert len(outcome.skipped) == 20
+    assert states == {"quick_stop"}  # the arm holds
+    recording = read_recording(*sorted((tmp_path / "c").glob("*.mcap")))
+    assert recording.truncated == [] and recording.topic("/campaign/events")[-1]["kind"] == "failed"
