@@ -329,7 +329,7 @@ def _phases(run: CampaignRun) -> dict[str, float]:
 #: (label, file suffix, function name) of the acquisition's parts in the profile.
 PARTS = (
     ("bus: move_to", "drivers/katana/arm.py", "move_to"),
-    ("bus: settle (read_positions)", "katanad/campaign/runner.py", "_settle"),
+    ("bus: settle (read_positions)", "katanad/campaign/hardware.py", "settle"),
     ("tracker: collect_frames", "drivers/tracker/sampling.py", "collect_frames"),
     ("  of which waiting in socket recv", "~", "<method 'recv' of '_socket.socket' objects>"),
     ("tracker: summarise_frames", "drivers/tracker/sampling.py", "summarise_frames"),
