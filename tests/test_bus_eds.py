@@ -73,6 +73,11 @@ def test_joint_pdos_map_position_and_status_on_sync() -> None:
     assert _variable(od, 0x1400, 1).default == 0x204
     assert _variable(od, 0x1400, 2).default == 1  # applied on the next SYNC
     assert [_variable(od, 0x1600, s).default for s in (1, 2)] == [0x607A0020, 0x60400010]
+    # The motion profile travels in RPDOs 2 and 3, synchronous too, so a move costs no SDOs.
+    assert [_variable(od, index, 1).default for index in (0x1401, 0x1402)] == [0x304, 0x404]
+    assert [_variable(od, index, 2).default for index in (0x1401, 0x1402)] == [1, 1]
+    assert [_variable(od, 0x1601, s).default for s in (1, 2)] == [0x60810020, 0x60830020]
+    assert _variable(od, 0x1602, 1).default == 0x60840020
 
 
 def test_each_node_has_its_file() -> None:

@@ -131,14 +131,16 @@ def test_lost_frames_on_the_bus_are_retried_and_the_data_is_right(tmp_path: Path
 
     def lose(hw: Hardware, pose: int) -> None:
         node = 1 + pose % 5
-        hw.emulator.drop_frames(0x580 + node, 1)  # an SDO response
-        hw.emulator.drop_frames(0x180 + node, 1)  # a position TPDO
-        dropped.append(2)
+        hw.emulator.drop_frames(0x180 + node, 1)  # a position TPDO at every pose
+        dropped.append(1)
+        if pose % 8 == 0:  # and now and then an SDO response (moves need none: the next one
+            hw.emulator.drop_frames(0x580 + node, 1)  # is the write-back's)
+            dropped.append(1)
 
-    plan = small_plan(verification={"enabled": False})
+    plan = small_plan()  # with write-back and verification: SDOs and moves after the losses
     outcome, _ = run_with_fault(plan, tmp_path / "c", lose)
-    assert outcome.status == "done" and outcome.skipped == []
-    assert sum(dropped) >= 70
+    assert outcome.status == "done" and outcome.skipped == [] and outcome.written
+    assert sum(dropped) >= 45
     assert outcome.result is not None and outcome.result.validation is not None
     assert outcome.result.validation["after"]["dp"] < 0.05  # the data is still right
 

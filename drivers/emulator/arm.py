@@ -380,6 +380,7 @@ class ArmEmulator:
         self.nodes: dict[int, canopen.LocalNode] = {}
         self._regs: dict[int, _Registers] = {}
         self._pending: dict[int, tuple[int, int]] = {}
+        self._pending_profile: dict[int, dict[int, int]] = {}
         for node_id in ALL_NODES:
             node = canopen.LocalNode(node_id, str(eds_for_node(node_id)))
             self.network.add_node(node)
@@ -422,6 +423,10 @@ class ArmEmulator:
             node.tpdo.read(from_od=True)  # type: ignore[no-untyped-call]
             node.rpdo.read(from_od=True)  # type: ignore[no-untyped-call]
             node.rpdo[1].add_callback(self._locked(partial(self._on_rpdo, node_id)))
+            for number in (2, 3):  # the motion profile
+                node.rpdo[number].add_callback(
+                    self._locked(partial(self._on_profile_rpdo, node_id))
+                )
         node.add_read_callback(self._locked(partial(self._on_read, node_id)))  # type: ignore[no-untyped-call]
         node.add_write_callback(self._locked(partial(self._on_write, node_id)))  # type: ignore[no-untyped-call]
 
@@ -465,8 +470,18 @@ class ArmEmulator:
         if self.nodes[joint].nmt.state == "OPERATIONAL":
             self._pending[joint] = (int(pdo["Target position"].raw), int(pdo["Controlword"].raw))
 
+    def _on_profile_rpdo(self, joint: int, pdo: PdoMap) -> None:
+        """Synchronous profile RPDOs: buffered too, applied before that SYNC's set-point."""
+        if self.nodes[joint].nmt.state == "OPERATIONAL":
+            entries = self._pending_profile.setdefault(joint, {})
+            entries.update({var.od.index: int(var.raw) for var in pdo.map})
+
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         """Apply the buffered RPDOs together, then send every joint's TPDO."""
+        profiles, self._pending_profile = self._pending_profile, {}
+        for joint, entries in profiles.items():
+            for index, value in entries.items():
+                self._regs[joint].put(index, 0, value)
         pending, self._pending = self._pending, {}
         for joint, (target, controlword) in pending.items():
             self._regs[joint].put(co.TARGET_POSITION, 0, target)

@@ -385,12 +385,16 @@ class KatanaArm:
         accel = self.settings.acceleration_deg_s2 * share
         cpd = np.abs(COUNTS_PER_DEG)
         for joint in JOINT_NODES:
+            # The profile goes in RPDOs 2 and 3 (synchronous): applied on the SYNC that starts
+            # the move, with no SDO round trips.
             i = joint - 1
-            sdo = self._nodes[joint].sdo
-            with self._sdo_fault(joint, "motion profile"):
-                sdo[od.PROFILE_VELOCITY].raw = max(1, round(velocity[i] * cpd[i]))
-                sdo[od.PROFILE_ACCELERATION].raw = max(1, round(accel[i] * cpd[i]))
-                sdo[od.PROFILE_DECELERATION].raw = max(1, round(accel[i] * cpd[i]))
+            profile, deceleration = self._nodes[joint].rpdo[2], self._nodes[joint].rpdo[3]
+            profile["Profile velocity"].raw = max(1, round(velocity[i] * cpd[i]))
+            profile["Profile acceleration"].raw = max(1, round(accel[i] * cpd[i]))
+            deceleration["Profile deceleration"].raw = max(1, round(accel[i] * cpd[i]))
+            with self._transmit(f"profile RPDOs to joint {joint}"):
+                profile.transmit()
+                deceleration.transmit()
         start_cw = Control.ENABLE_OPERATION | Control.NEW_SET_POINT | Control.CHANGE_IMMEDIATELY
         targets = model_to_counts(q)
         window = self.settings.arrival_window_counts

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.tracker import SamplingCriteria, sample_pose
+from drivers.tracker import InsufficientFramesError, PoseSample, SamplingCriteria, sample_pose
 from katanad.campaign.hardware import Hardware, settle
 from katanad.campaign.poses import motion_of
 from katanad.errors import FaultError
@@ -65,6 +65,17 @@ class Verification:
         }
 
 
+def _measure(hw: Hardware, criteria: SamplingCriteria, retries: int) -> PoseSample:
+    """The tool where the arm stands, re-sampled like an acquisition pose when too few frames
+    were good; a target that cannot be measured at all ends the verification as a fault."""
+    for _ in range(retries):
+        try:
+            return sample_pose(hw.tracker, hw.base, criteria)
+        except InsufficientFramesError:
+            continue
+    return sample_pose(hw.tracker, hw.base, criteria)  # the last try reports its failure
+
+
 def verification_targets(count: int, seed: int, plan: Plan) -> Targets:
     """Fresh targets in the plan's cube, independent of the measurement poses (own seed)."""
     p = plan["poses"]
@@ -114,7 +125,7 @@ def verify(
                 return Verification({k: v for k, v in errors.items() if v.size}, complete=False)
             hw.arm.move_to(result.q[i], timeout_s=plan["motion"]["move_timeout_s"])
             state = settle(hw.arm, plan)
-            sample = sample_pose(hw.tracker, hw.base, criteria)
+            sample = _measure(hw, criteria, plan["sampling"]["retries"])
             e = float(np.linalg.norm(sample.position - targets.position_mm[i]))
             err.append(e)
             if rec is not None:
