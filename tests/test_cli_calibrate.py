@@ -4,27 +4,17 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from cli import run_katanad
 
 from katanad.calibration.problem import Measurements
 from katanad.interchange.csv import write_measurements
 from katanad.interchange.params import read_parameters
 from katanad.kinematics.model import PARAMETER_NAMES
-
-
-def katanad(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "katanad", *args],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +35,7 @@ def csv_file(
 
 def test_calibrate_json_has_the_documented_shape(csv_file: Path, tmp_path: Path) -> None:
     out = tmp_path / "params.yaml"
-    done = katanad("calibrate", str(csv_file), "--json", "--out", str(out))
+    done = run_katanad("calibrate", str(csv_file), "--json", "--out", str(out))
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
     assert report["method"] == "lm"
@@ -65,7 +55,7 @@ def test_calibrate_json_has_the_documented_shape(csv_file: Path, tmp_path: Path)
 
 
 def test_calibrate_all_methods_prints_the_paper_tables(csv_file: Path) -> None:
-    done = katanad("calibrate", str(csv_file), "--method", "all")
+    done = run_katanad("calibrate", str(csv_file), "--method", "all")
     assert done.returncode == 0, done.stderr
     text = done.stdout
     for heading in (
@@ -81,7 +71,7 @@ def test_calibrate_all_methods_prints_the_paper_tables(csv_file: Path) -> None:
 
 
 def test_holdout_fraction_overrides_the_split_column(csv_file: Path) -> None:
-    done = katanad("calibrate", str(csv_file), "--holdout", "0.25", "--json")
+    done = run_katanad("calibrate", str(csv_file), "--holdout", "0.25", "--json")
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)["validation"]["poses"] == round(0.25 * 178)
 
@@ -89,7 +79,7 @@ def test_holdout_fraction_overrides_the_split_column(csv_file: Path) -> None:
 def _bad(tmp_path: Path, text: str) -> subprocess.CompletedProcess[str]:
     path = tmp_path / "bad.csv"
     path.write_text(text, encoding="utf-8")
-    return katanad("calibrate", str(path))
+    return run_katanad("calibrate", str(path))
 
 
 GOOD_ROW = "10,20,30,40,50,300,-200,100"
@@ -131,11 +121,11 @@ def test_bad_csv_is_refused_with_file_row_and_column(
 
 
 def test_missing_file_and_bad_options_are_refused(tmp_path: Path, csv_file: Path) -> None:
-    missing = katanad("calibrate", str(tmp_path / "nope.csv"))
+    missing = run_katanad("calibrate", str(tmp_path / "nope.csv"))
     assert missing.returncode == 2 and "nope.csv: cannot read" in missing.stderr
-    unknown = katanad("calibrate", str(csv_file), "--parameters", "theta2,thetta3")
+    unknown = run_katanad("calibrate", str(csv_file), "--parameters", "theta2,thetta3")
     assert unknown.returncode == 2 and "thetta3" in unknown.stderr
-    method = katanad("calibrate", str(csv_file), "--method", "magic")
+    method = run_katanad("calibrate", str(csv_file), "--method", "magic")
     assert method.returncode == 2 and "invalid choice" in method.stderr
     for done in (missing, unknown, method):
         assert "Traceback" not in done.stderr
@@ -144,14 +134,14 @@ def test_missing_file_and_bad_options_are_refused(tmp_path: Path, csv_file: Path
 def test_bad_start_parameters_file_is_refused(tmp_path: Path, csv_file: Path) -> None:
     start = tmp_path / "start.yaml"
     start.write_text(yaml.safe_dump({"parameters": {"alpha0": 0.0}}), encoding="utf-8")
-    done = katanad("calibrate", str(csv_file), "--start", str(start))
+    done = run_katanad("calibrate", str(csv_file), "--start", str(start))
     assert done.returncode == 2
     assert "start.yaml: parameters: missing a0" in done.stderr
 
 
 def test_influence_json_and_plot(tmp_path: Path) -> None:
     plot = tmp_path / "influence.png"
-    done = katanad("influence", "--json", "--plot", str(plot))
+    done = run_katanad("influence", "--json", "--plot", str(plot))
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
     assert report["poses"] == 118
@@ -164,6 +154,6 @@ def test_influence_json_and_plot(tmp_path: Path) -> None:
 def test_influence_over_a_pose_csv(tmp_path: Path) -> None:
     poses = tmp_path / "poses.csv"
     poses.write_text("q1,q2,q3,q4,q5\n0,0,0,80,0\n10,20,30,40,50\n", encoding="utf-8")
-    done = katanad("influence", "--poses", str(poses), "--json")
+    done = run_katanad("influence", "--poses", str(poses), "--json")
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)["poses"] == 2

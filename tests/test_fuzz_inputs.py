@@ -4,13 +4,12 @@ the CLI never prints a traceback for it."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from cli import run_katanad
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -160,12 +159,6 @@ def test_cli_never_shows_a_traceback_for_bad_files(
 ) -> None:
     path = tmp_path / ("in.csv" if command == "calibrate" else "plan.yaml")
     path.write_bytes(mutate(GOOD_CSV if command == "calibrate" else DEMO, changes))
-    done = subprocess.run(
-        [sys.executable, "-m", "katanad", command, str(path)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
+    done = run_katanad(command, str(path))
     assert done.returncode in (0, 2), done.stderr
     assert "Traceback" not in done.stderr

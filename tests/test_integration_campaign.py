@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
+from cli import run_katanad
 
 from drivers.emulator.truth import load_truth
 from katanad.campaign.hardware import connect
@@ -83,21 +84,15 @@ def write_plan(path: Path, doc: dict[str, Any]) -> Path:
     return path
 
 
-def run_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "katanad", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        check=False,
-    )
-
-
 def test_full_campaign_across_processes(emulator: dict[str, Any], tmp_path: Path) -> None:
     doc = plan_doc(emulator)
     directory = tmp_path / "full"
-    done = run_cli(
-        "run-campaign", str(write_plan(tmp_path / "plan.yaml", doc)), "--out", str(directory)
+    done = run_katanad(
+        "run-campaign",
+        str(write_plan(tmp_path / "plan.yaml", doc)),
+        "--out",
+        str(directory),
+        timeout=300,
     )
     assert done.returncode == 0, done.stdout + done.stderr
     recording = read_recording(*sorted(directory.glob("campaign-*.mcap")))
@@ -149,7 +144,7 @@ def test_killed_campaign_resumes_to_the_same_pose_count(
         proc.wait(timeout=30)
     cut = read_recording(directory / "campaign-001.mcap")
     assert cut.truncated and 30 <= len(cut.poses) < 118
-    resumed = run_cli("run-campaign", str(plan_file), "--resume", str(directory))
+    resumed = run_katanad("run-campaign", str(plan_file), "--resume", str(directory), timeout=300)
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     both = read_recording(*sorted(directory.glob("campaign-*.mcap")))
     assert [p["pose_index"] for p in both.poses] == list(range(118))
@@ -160,23 +155,23 @@ def test_killed_campaign_resumes_to_the_same_pose_count(
 def test_params_read_write_and_restore(emulator: dict[str, Any], tmp_path: Path) -> None:
     plan_file = write_plan(tmp_path / "plan.yaml", plan_doc(emulator))
     backup = tmp_path / "backup.yaml"
-    read = run_cli("params", "read", "--plan", str(plan_file), "--out", str(backup))
+    read = run_katanad("params", "read", "--plan", str(plan_file), "--out", str(backup))
     assert read.returncode == 0, read.stderr
     original = yaml.safe_load(backup.read_text())["parameters"]
     changed = dict(original, theta2=original["theta2"] + 0.01)
     new_file = tmp_path / "new.yaml"
     new_file.write_text(yaml.safe_dump({"parameters": changed}), encoding="utf-8")
-    written = run_cli("params", "write", str(new_file), "--plan", str(plan_file))
+    written = run_katanad("params", "write", str(new_file), "--plan", str(plan_file))
     assert written.returncode == 0, written.stderr
     assert re.search(r"theta2\s+" + re.escape(f"{changed['theta2']:.6f}"), written.stdout)
-    restored = run_cli("params", "restore", str(backup), "--plan", str(plan_file))
+    restored = run_katanad("params", "restore", str(backup), "--plan", str(plan_file))
     assert restored.returncode == 0, restored.stderr
-    again = run_cli(
+    again = run_katanad(
         "params", "read", "--plan", str(plan_file), "--out", str(tmp_path / "again.yaml")
     )
     assert again.returncode == 0, again.stderr
     assert yaml.safe_load((tmp_path / "again.yaml").read_text())["parameters"] == original
     incomplete = tmp_path / "incomplete.yaml"
     incomplete.write_text(yaml.safe_dump({"parameters": {"theta2": 0.1}}), encoding="utf-8")
-    refused = run_cli("params", "write", str(incomplete), "--plan", str(plan_file))
+    refused = run_katanad("params", "write", str(incomplete), "--plan", str(plan_file))
     assert refused.returncode == 2 and "missing alpha0" in refused.stderr

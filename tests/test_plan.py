@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from cli import run_katanad
 
 from katanad.campaign.poses import plan_poses
 from katanad.errors import InputError
@@ -92,13 +91,7 @@ def test_bad_plans_name_the_key_and_the_expectation(doc: object, message: str) -
 
 def test_poses_command_prints_the_plan_and_writes_csv(tmp_path: Path) -> None:
     csv = tmp_path / "poses.csv"
-    done = subprocess.run(
-        [sys.executable, "-m", "katanad", "poses", str(PLANS / "demo.yaml"), "--csv", str(csv)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
+    done = run_katanad("poses", str(PLANS / "demo.yaml"), "--csv", str(csv))
     assert done.returncode == 0, done.stderr
     assert "poses: 118" in done.stdout and "cube: side" in done.stdout
     q = read_joint_angles(csv)
@@ -109,13 +102,7 @@ def test_poses_command_prints_the_plan_and_writes_csv(tmp_path: Path) -> None:
 def test_poses_command_refuses_a_bad_plan(tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump({"poses": {"count": "abc"}}), encoding="utf-8")
-    done = subprocess.run(
-        [sys.executable, "-m", "katanad", "poses", str(bad)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    done = run_katanad("poses", str(bad), timeout=60)
     assert done.returncode == 2
     assert 'poses.count: expected an integer >= 20, got "abc"' in done.stderr
     assert "Traceback" not in done.stderr

@@ -13,6 +13,7 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
+from cli import run_katanad
 
 from katanad.calibration.problem import Measurements
 from katanad.interchange.csv import read_measurements
@@ -126,24 +127,12 @@ def test_calibrate_and_export_read_a_truncated_recording(
     path = tmp_path / "campaign.mcap"
     sizes = record(path, simulated[0], 118)
     path.write_bytes(path.read_bytes()[: sizes[99] + 10])  # killed while measuring pose 100
-    done = subprocess.run(
-        [sys.executable, "-m", "katanad", "calibrate", str(path), "--holdout", "0", "--json"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    done = run_katanad("calibrate", str(path), "--holdout", "0", "--json", timeout=60)
     assert done.returncode == 0, done.stderr
     assert "100 complete pose(s) recovered" in done.stderr
     assert json.loads(done.stdout)["calibration"]["poses"] == 100
     csv = tmp_path / "poses.csv"
-    exported = subprocess.run(
-        [sys.executable, "-m", "katanad", "export", str(path), "--csv", str(csv)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    exported = run_katanad("export", str(path), "--csv", str(csv), timeout=60)
     assert exported.returncode == 0, exported.stderr
     table = read_measurements(csv)
     np.testing.assert_allclose(table.measurements.q_deg, simulated[0].q_deg[:100], atol=1e-6)
@@ -155,13 +144,7 @@ def test_calibrate_and_export_read_a_truncated_recording(
 def test_a_file_that_is_not_mcap_is_refused(tmp_path: Path) -> None:
     path = tmp_path / "junk.mcap"
     path.write_bytes(b"this is not a recording at all")
-    done = subprocess.run(
-        [sys.executable, "-m", "katanad", "calibrate", str(path)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    done = run_katanad("calibrate", str(path), timeout=60)
     assert done.returncode == 2
     assert "junk.mcap: not an MCAP recording" in done.stderr
     assert "Traceback" not in done.stderr

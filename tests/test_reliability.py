@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 import yaml
 from campaign_plans import TRUTH, small_plan
+from cli import run_katanad
 
 from drivers.emulator.arm import ArmEmulator
 from drivers.emulator.truth import load_truth
@@ -202,10 +203,9 @@ def test_second_master_on_the_same_robot_is_refused(tmp_path: Path) -> None:
     os.environ["KATANAD_LOCK_DIR"] = str(tmp_path)
     try:
         with RobotLock("katana-locked"):
-            done = subprocess.run(
-                [sys.executable, "-m", "katanad", "run-campaign", str(plan_file), "--out", str(tmp_path / "c")],
-                capture_output=True, text=True, timeout=60, check=False, env=env,
-            )  # fmt: skip
+            done = run_katanad(
+                "run-campaign", str(plan_file), "--out", str(tmp_path / "c"), timeout=60, env=env
+            )
     finally:
         del os.environ["KATANAD_LOCK_DIR"]
     assert done.returncode == 1
@@ -256,10 +256,7 @@ def test_unwritable_output_directory_is_refused_before_anything_moves(tmp_path: 
     )
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    done = subprocess.run(
-        [sys.executable, "-m", "katanad", "run-campaign", str(plan_file), "--out", str(blocker / "c")],
-        capture_output=True, text=True, timeout=60, check=False,
-    )  # fmt: skip
+    done = run_katanad("run-campaign", str(plan_file), "--out", str(blocker / "c"), timeout=60)
     assert done.returncode == 2
     assert "not writable" in done.stderr and "Traceback" not in done.stderr
 
