@@ -120,6 +120,11 @@ class Campaign:
         self._last_error: str | None = None
         self._resumed_at = 0  # poses already measured by earlier runs of this campaign
 
+    def request_stop(self) -> None:
+        """Ask the campaign to stop: the arm holds and the campaign ends resumable. Sets flags
+        only, so it is safe from a signal handler and from any thread."""
+        self.stop.set()
+
     # -- entry points ------------------------------------------------------------------------
 
     @classmethod

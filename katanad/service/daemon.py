@@ -299,7 +299,7 @@ class Service:
         log.info("stopping (%s): %s running", self._stop_reason or "fault", what)
         if running is not None and running.thread.is_alive():
             running.aborted = True
-            running.campaign.stop.set()
+            running.campaign.request_stop()
             running.thread.join(self.config["service"]["shutdown_grace_s"])
             if running.thread.is_alive():
                 log.warning("campaign still busy after the grace time: quick stop now")
@@ -605,7 +605,7 @@ class Service:
                 "exit_code": 1,
             }
         running.aborted = True
-        running.campaign.stop.set()
+        running.campaign.request_stop()
         log.info("campaign %s: abort requested over zenoh", campaign_id)
         self.notifier.status(f"campaign {campaign_id}: aborting")
         return {
