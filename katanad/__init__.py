@@ -1,8 +1,23 @@
 """katanad: acquisition and kinematic calibration of a Neuronics Katana 450 arm."""
 
-from importlib.metadata import PackageNotFoundError, version
+from __future__ import annotations
 
-try:
-    __version__ = version("katanad")
-except PackageNotFoundError:  # running from a source tree that was never installed
-    __version__ = "0.0.0+source"
+import functools
+
+
+@functools.cache
+def _version() -> str:
+    # Asked on first use, not at import: importlib.metadata costs tens of milliseconds, and every
+    # command imports this package before its Ctrl-C handling is in place.
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("katanad")
+    except PackageNotFoundError:  # running from a source tree that was never installed
+        return "0.0.0+source"
+
+
+def __getattr__(name: str) -> str:
+    if name == "__version__":
+        return _version()
+    raise AttributeError(f"module 'katanad' has no attribute {name!r}")

@@ -387,7 +387,9 @@ class ArmEmulator:
             self.nodes[node_id] = node
             self._regs[node_id] = _Registers(node)
         start = model_to_counts_exact(
-            np.zeros(5) if power_on_q_deg is None else np.asarray(power_on_q_deg, dtype=float)
+            self.truth.power_on_q_deg
+            if power_on_q_deg is None
+            else np.asarray(power_on_q_deg, dtype=float)
         )
         self.drives = {j: _Drive(j, self._regs[j], self, float(start[j - 1])) for j in JOINT_NODES}
         for node_id, node in self.nodes.items():

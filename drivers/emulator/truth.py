@@ -7,6 +7,7 @@ A truth file (config/emulator/*.yaml)::
     serial: 450001                                     # 0x1018:04 base (node id is added)
     backlash:   {enabled: false, deg: [0.03, 0.05, 0.05, 0.04, 0.03]}
     deflection: {enabled: false, tool_mass_kg: 0.5, compliance_deg_per_nm: [0, 0.01, ...]}
+    power_on_q_deg: [0, 0, 0, 0, 0]                    # where the arm stands when switched on
 
 Backlash is the full play of each joint: the output lags the motor by half of it against the
 last direction of travel. Deflection is compliance times the gravity torque the tool mass puts on
@@ -49,6 +50,7 @@ class Truth:
     deflection: bool = False
     tool_mass_kg: float = 0.0
     compliance_deg_per_nm: FloatArray = field(default_factory=_zeros)
+    power_on_q_deg: FloatArray = field(default_factory=_zeros)  # homing starts from here
 
 
 def _joint_vector(section: Mapping[str, Any], key: str, where: str) -> FloatArray:
@@ -82,6 +84,7 @@ def load_truth(path: str | Path) -> Truth:
             compliance_deg_per_nm=_joint_vector(
                 deflection, "compliance_deg_per_nm", f"{where}: deflection"
             ),
+            power_on_q_deg=_joint_vector(doc, "power_on_q_deg", where),
         )
     except (ParameterError, TypeError, ValueError, AttributeError) as exc:
         raise InputError(f"{where}: {exc}") from exc

@@ -7,7 +7,10 @@ Safety rules the code keeps:
 - a target is checked against the software limits before any frame that could move the arm;
 - all joints start on one SYNC and their profiles are scaled to arrive together;
 - any fault seen while the arm moves (following error, EMCY, lost heartbeat, timeout) quick-stops
-  every joint before the typed exception leaves, so the arm is left holding, never moving.
+  every joint before the typed exception leaves, so the arm is left holding, never moving;
+- a halt asked for from anywhere (``request_halt()``: a signal handler, another thread) is acted on
+  by the thread driving the arm within one poll period (``poll_period_s``, 10 ms): it quick-stops
+  every joint, raises ``HaltedError``, and every later move is refused until ``recover()``.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ from drivers.katana.errors import (
     BusError,
     EmergencyError,
     FollowingError,
+    HaltedError,
     LimitError,
     MoveTimeoutError,
     NodeLostError,
@@ -131,6 +135,9 @@ class KatanaArm:
         self._booted: set[int] = set()
         self._referenced: set[int] = set()
         self._halted = False
+        # Set from any thread or a signal handler, read by the thread that drives the arm: a plain
+        # attribute (one store is atomic under the GIL), no lock a signal handler could deadlock on.
+        self._halt_requested = False
         self._emcy: list[tuple[int, EmcyError]] = []
         self._samples: dict[int, _Sample] = {}
         self._closed = False
@@ -339,8 +346,27 @@ class KatanaArm:
     def halt(self) -> None:
         """Quick-stop and latch: every later move is refused until ``recover()``, so a thread
         still running a campaign cannot lift the stop another thread asked for."""
+        self._halt_requested = True
         self._halted = True
         self.stop()
+
+    def request_halt(self) -> None:
+        """Ask for a halt without touching the bus: safe from a signal handler and from any
+        thread. A move or homing in progress quick-stops within one poll period and raises
+        ``HaltedError``; a move asked for later is refused; ``recover()`` lifts it."""
+        self._halt_requested = True
+
+    @property
+    def halted(self) -> bool:
+        """Whether a halt is latched (moves refused until ``recover()``)."""
+        return self._halted or self._halt_requested
+
+    def _check_halt(self) -> None:
+        """Act on a requested halt: quick-stop (the bus may be gone: then the drives hold on
+        their own heartbeat-loss handling) and raise ``HaltedError``."""
+        if self._halt_requested:
+            self._halted = True
+            self._halt_and_raise(HaltedError(None, "halted on request; the arm holds"))
 
     def _halt_and_raise(self, exc: BaseException) -> None:
         """Leave the arm holding, whatever else is wrong, then report ``exc``."""
@@ -374,8 +400,8 @@ class KatanaArm:
         speed = self.settings.velocity_deg_s if velocity_deg_s is None else velocity_deg_s
         if not speed > 0:
             raise InputError(f"velocity must be > 0 deg/s, got {speed}")
-        if self._halted:
-            raise BusError(None, "the arm was halted; recover() before moving again")
+        if self.halted:
+            raise HaltedError(None, "the arm was halted; recover() before moving again")
         self.check()
         self._require_homed()
         start = self._sample()
@@ -422,6 +448,7 @@ class KatanaArm:
         """Poll with SYNC until ``done``; any fault on the way halts the arm and is raised."""
         deadline = time.monotonic() + (timeout_s or self.settings.move_timeout_s)
         while True:
+            self._check_halt()
             try:
                 self.check()
                 state = self._sample()
@@ -433,6 +460,7 @@ class KatanaArm:
                 self._halt_and_raise(self._fault_of(j + 1, int(state.status[j]), what))
             if done(state):
                 return state
+            self._check_halt()  # asked while this SYNC round ran: do not wait another period
             if time.monotonic() > deadline:
                 self._halt_and_raise(MoveTimeoutError(None, f"{what} not finished in time"))
             time.sleep(self.settings.poll_period_s)
@@ -462,7 +490,7 @@ class KatanaArm:
                     sdo[od.CONTROLWORD].raw = command
         with self._lock:
             self._emcy.clear()
-        self._halted = False
+        self._halted = self._halt_requested = False
         self.check()
 
     # -- homing (mechanical-stop calibration) ------------------------------------------------
@@ -497,6 +525,8 @@ class KatanaArm:
     def home(self, timeout_s: float | None = None) -> JointState:
         """KNI's power-on calibration: each joint in turn drives to its mechanical stop, where its
         encoder is set to ``encoderOffset`` (CiA 402 homing mode, vendor method -1)."""
+        if self.halted:
+            raise HaltedError(None, "the arm was halted; recover() before homing")
         self.check()
         for joint in JOINT_NODES:
             sdo = self._nodes[joint].sdo

@@ -49,6 +49,11 @@ class NotHomedError(BusError):
     """The joint's encoder is not referenced: run the mechanical-stop calibration first."""
 
 
+class HaltedError(BusError):
+    """The arm was halted (``halt()`` or ``request_halt()``): it holds, and every move is refused
+    until ``recover()``."""
+
+
 class ParameterWriteError(BusError):
     """Writing the link parameters failed; the message says whether the old set was restored."""
 

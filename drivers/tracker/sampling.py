@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,8 +69,15 @@ class PoseSample:
     missed: int
 
 
-def collect_frames(source: FrameSource, count: int, timeout_s: float) -> list[TrackerFrame]:
-    """Up to ``count`` fresh frames; fewer if the overall ``timeout_s`` runs out first.
+def collect_frames(
+    source: FrameSource,
+    count: int,
+    timeout_s: float,
+    cancelled: Callable[[], bool] | None = None,
+) -> list[TrackerFrame]:
+    """Up to ``count`` fresh frames; fewer if the overall ``timeout_s`` runs out first, or as soon
+    as ``cancelled()`` says so (asked between frames: a stop request is not kept waiting for a
+    slow tracker's whole sample).
 
     Frames already waiting (from before the arm settled) are skipped first. A tracker that stays
     unreachable raises :class:`TrackerConnectionError`.
@@ -77,7 +85,7 @@ def collect_frames(source: FrameSource, count: int, timeout_s: float) -> list[Tr
     deadline = time.monotonic() + timeout_s
     source.discard_pending()
     frames: list[TrackerFrame] = []
-    while len(frames) < count:
+    while len(frames) < count and not (cancelled is not None and cancelled()):
         remaining = deadline - time.monotonic()
         if remaining <= 0:
             break
@@ -121,11 +129,15 @@ def summarise_frames(
 
 
 def sample_pose(
-    source: FrameSource, base: BaseTransform, criteria: SamplingCriteria | None = None
+    source: FrameSource,
+    base: BaseTransform,
+    criteria: SamplingCriteria | None = None,
+    cancelled: Callable[[], bool] | None = None,
 ) -> PoseSample:
-    """Measure the pose the arm holds now: collect, filter and average ``criteria.frames``."""
+    """Measure the pose the arm holds now: collect, filter and average ``criteria.frames``
+    (``cancelled`` as for :func:`collect_frames`)."""
     criteria = criteria or SamplingCriteria()
-    frames = collect_frames(source, criteria.frames, criteria.timeout_s)
+    frames = collect_frames(source, criteria.frames, criteria.timeout_s, cancelled)
     return summarise_frames(frames, base, criteria)
 
 

@@ -10,7 +10,7 @@ the hardware, not for the driver.
 from __future__ import annotations
 
 import contextlib
-import time
+import threading
 import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -29,6 +29,7 @@ from drivers.tracker import (
     NdiClient,
 )
 from katanad.calibration.problem import rotation_vector_matrix
+from katanad.campaign.stop import StopRequested, pause
 from katanad.errors import FaultError
 from katanad.plan import Plan
 
@@ -79,13 +80,16 @@ def bus_config(plan: Plan) -> BusConfig:
 _SETTLE_READS = 20
 
 
-def settle(arm: KatanaArm, plan: Plan) -> JointState:
+def settle(arm: KatanaArm, plan: Plan, stop: threading.Event | None = None) -> JointState:
     """Wait ``motion.settle_s``, then until two consecutive encoder reads agree within
-    ``motion.settle_counts``: what is recorded is where the arm actually stands."""
-    time.sleep(plan["motion"]["settle_s"])
+    ``motion.settle_counts``: what is recorded is where the arm actually stands. A ``stop`` set
+    meanwhile ends the wait at once (StopRequested)."""
+    pause(stop, plan["motion"]["settle_s"])
     tolerance = plan["motion"]["settle_counts"]
     state = arm.read_positions()
     for _ in range(_SETTLE_READS):
+        if stop is not None and stop.is_set():
+            raise StopRequested
         again = arm.read_positions()
         if np.all(np.abs(again.counts - state.counts) <= tolerance):
             return again

@@ -7,8 +7,15 @@ never touches a file a crash may have cut), the parameters the arm held before
 
 Faults: a pose whose measurement keeps failing is skipped and reported, and the campaign goes
 on; a motor fault or a lost node (the driver has already quick-stopped the arm), a tracker that
-does not come back, or a stop request end acquisition with status ``interrupted``: the arm
+does not come back, or a stop request end the campaign with status ``interrupted``: the arm
 holds, the recording is finished, and ``--resume DIR`` continues from the last completed pose.
+
+A stop request (``request_stop()``: SIGTERM, Ctrl-C, an abort) is acted on within one driver poll
+period in a move or homing (the arm quick-stops), between tracker frames while sampling, at once
+while settling, and between calibration, write-back and verification; a write-back in progress
+is finished first (a few hundred SDO round trips), never left half-way. Resuming re-runs the phases
+not yet finished: a campaign that wrote back does not write again, and one that finished (its
+``finished`` event recorded after the report) is not resumed at all.
 """
 
 from __future__ import annotations
@@ -27,7 +34,7 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from drivers.katana.arm import JointState, KatanaArm
-from drivers.katana.errors import BusError, FollowingError, ParameterWriteError
+from drivers.katana.errors import BusError, FollowingError, HaltedError, ParameterWriteError
 from drivers.tracker import (
     InsufficientFramesError,
     PoseSample,
@@ -43,21 +50,18 @@ from katanad.calibration.identify import CalibrationResult, Options, identify
 from katanad.campaign.hardware import Hardware, connect, settle
 from katanad.campaign.lock import RobotLock
 from katanad.campaign.poses import PosePlan, candidate_names, plan_poses
+from katanad.campaign.stop import StopRequested
 from katanad.campaign.verify import Verification, verification_targets, verify
 from katanad.errors import InputError, KatanadError
-from katanad.interchange.params import write_parameters
+from katanad.interchange.params import read_parameters, write_parameters
 from katanad.kinematics.forward import euler_zxz
-from katanad.kinematics.model import FloatArray, parameters_to_mapping
+from katanad.kinematics.model import FloatArray, parameters_from_mapping, parameters_to_mapping
 from katanad.plan import Plan, validate
-from katanad.recording.reader import measurements_from_recording, read_recording
+from katanad.recording.reader import Recording, measurements_from_recording, read_recording
 from katanad.recording.writer import CampaignRecorder
 from katanad.telemetry import CampaignTelemetry
 
 _MIN_FREE_BYTES = 50 * 2**20
-
-
-class StopRequested(Exception):  # noqa: N818 - a request, not an error
-    """The operator (SIGTERM, abort) asked the campaign to stop between poses."""
 
 
 @dataclass
@@ -119,11 +123,22 @@ class Campaign:
         self._started = time.monotonic()
         self._last_error: str | None = None
         self._resumed_at = 0  # poses already measured by earlier runs of this campaign
+        self._arm: KatanaArm | None = None  # while connected: a stop request halts it at once
+        self._earlier = Recording([])  # what earlier runs of this campaign recorded
 
     def request_stop(self) -> None:
-        """Ask the campaign to stop: the arm holds and the campaign ends resumable. Sets flags
-        only, so it is safe from a signal handler and from any thread."""
+        """Ask the campaign to stop: the arm quick-stops and holds, and the campaign ends
+        resumable. Sets flags only, so it is safe from a signal handler and from any thread."""
         self.stop.set()
+        arm = self._arm
+        if arm is not None:
+            arm.request_halt()
+
+    @property
+    def finished(self) -> bool:
+        """Whether an earlier run of this campaign ended it (report written): nothing to resume."""
+        self._earlier = self._read_earlier()
+        return any(e.get("kind") == "finished" for e in self._earlier.topic("/campaign/events"))
 
     # -- entry points ------------------------------------------------------------------------
 
@@ -137,6 +152,11 @@ class Campaign:
         return cls(plan, directory, **kwargs)
 
     def run(self, hardware: Hardware | None = None) -> Outcome:
+        if self.finished:  # never reconnect, move, re-calibrate or rewrite a finished campaign
+            raise InputError(
+                f"{self.directory}: campaign {self.campaign_id} is already done (report.md, "
+                "result.json); nothing to resume"
+            )
         prepare_directory(self.directory)
         plan_file = self.directory / "plan.yaml"
         if not plan_file.exists():
@@ -145,7 +165,7 @@ class Campaign:
             )
         poses = plan_poses(self.plan)
         split = self._split(len(poses.q_deg))
-        done = self._completed()
+        done = {int(p["pose_index"]): p for p in self._earlier.poses}
         if hardware is not None:  # the caller (the service) owns the bus and its lock
             return self._run_with(hardware, poses, split, done)
         with RobotLock(self.plan.robot), connect(self.plan) as connected:
@@ -168,7 +188,13 @@ class Campaign:
             "plan": {"yaml": yaml.safe_dump(self.plan.document(), sort_keys=False)},
         }
         with CampaignRecorder(_segment_path(self.directory), metadata) as rec:
+            self._arm = hw.arm
             try:
+                if self.stop.is_set():  # asked before the arm was ours to halt
+                    raise StopRequested
+                if hw.arm.halted:  # latched by a stop of an earlier campaign: this start lifts it
+                    hw.arm.recover()
+                    self._event(rec, "recovered", "the arm's latched halt lifted for this campaign")
                 before = self._read_model(hw.arm, rec)
                 if hw.arm.needs_homing():
                     self._event(
@@ -184,8 +210,13 @@ class Campaign:
                 self._finish(hw, rec, before, outcome)
                 outcome.status = "failed" if outcome.message else "done"
             except StopRequested:
-                outcome.message = "stopped on request; resume to continue"
-                self._event(rec, "interrupted", outcome.message)
+                self._stopped(hw.arm, rec, outcome)
+            except HaltedError as exc:
+                if self.stop.is_set():
+                    self._stopped(hw.arm, rec, outcome)
+                else:  # halted by someone else (the service shutting down)
+                    outcome.message = str(exc)
+                    self._event(rec, "interrupted", f"{exc}; resume to continue")
             except (BusError, TrackerConnectionError) as exc:
                 self._hold(hw.arm)
                 outcome.message = str(exc)
@@ -198,10 +229,19 @@ class Campaign:
                 self._hold(hw.arm)
                 outcome.status, outcome.message = "failed", f"internal error: {exc!r}"
                 self._event(rec, "failed", outcome.message)
+            finally:
+                self._arm = None
             phase = outcome.status if outcome.status in ("done", "failed") else "interrupted"
             outcome.status = phase
             self._progress(phase, outcome.poses_measured, len(poses.q_deg))
         return outcome
+
+    def _stopped(self, arm: KatanaArm, rec: CampaignRecorder, outcome: Outcome) -> None:
+        """A stop request ended the run: make sure the arm holds (a stop that came while no move
+        ran found nothing to quick-stop), and say the campaign can be resumed."""
+        self._hold(arm)
+        outcome.message = "stopped on request; resume to continue"
+        self._event(rec, "interrupted", outcome.message)
 
     def _acquire(
         self,
@@ -256,10 +296,14 @@ class Campaign:
                 hw.arm.recover()
                 self._last_error = str(exc)
                 return None
-            state = settle(hw.arm, self.plan)
-            frames = collect_frames(hw.tracker, criteria.frames, criteria.timeout_s)
+            state = settle(hw.arm, self.plan, self.stop)
+            frames = collect_frames(
+                hw.tracker, criteria.frames, criteria.timeout_s, self.stop.is_set
+            )
             for message in _frame_messages(frames):
                 rec.write("/tracker/frames", message)
+            if self.stop.is_set():  # the frames so far are kept; the pose is measured on resume
+                raise StopRequested
             try:
                 sample = summarise_frames(frames, hw.base, criteria)
             except (InsufficientFramesError, TrackerError) as exc:
@@ -298,11 +342,21 @@ class Campaign:
         rec.write("/calibration/result", report)
         self.telemetry.publish("calibration/result", report)
         self._event(rec, "calibrated", _improvement_text(result))
+        if self.stop.is_set():
+            raise StopRequested
 
         model = result.parameters
         mode = self.plan["write_back"]["mode"]
         improvement = _improvement(result)
-        if mode == "apply" and improvement >= self.plan["write_back"]["min_improvement"]:
+        written_before = [
+            m for m in self._earlier.topic("/arm/parameters") if m.get("action") == "write"
+        ]
+        if mode == "apply" and written_before:
+            # The same poses give the same result: an earlier run of this campaign wrote it.
+            model = parameters_from_mapping(written_before[-1]["parameters"])
+            outcome.written = True
+            self._event(rec, "written", "parameters already written by an earlier run")
+        elif mode == "apply" and improvement >= self.plan["write_back"]["min_improvement"]:
             try:
                 stored = hw.arm.write_model(
                     result.parameters, zlib.crc32(self.campaign_id.encode())
@@ -332,6 +386,8 @@ class Campaign:
                 "would write: " + ", ".join(f"{n} {v:+.5f}" for n, v in diff.items()),
             )
 
+        if self.stop.is_set():  # the write-back (if any) is whole; verification runs on resume
+            raise StopRequested
         if self.plan["verification"]["enabled"]:
             self._progress("verifying", outcome.poses_measured, outcome.poses_planned)
             v = self.plan["verification"]
@@ -342,6 +398,7 @@ class Campaign:
         from katanad.campaign.report import write_report
 
         write_report(self.directory, self.plan, outcome, data, labels, before)
+        self._event(rec, "finished", f"report: {self.directory / 'report.md'}")
 
     # -- helpers -----------------------------------------------------------------------------
 
@@ -352,11 +409,9 @@ class Campaign:
         held[np.random.default_rng(self.plan["poses"]["seed"] + 7).permutation(n)[:count]] = True
         return ["valid" if h else "calib" for h in held]
 
-    def _completed(self) -> dict[int, dict[str, Any]]:
+    def _read_earlier(self) -> Recording:
         segments = sorted(self.directory.glob("campaign-*.mcap"))
-        if not segments:
-            return {}
-        return {int(p["pose_index"]): p for p in read_recording(*segments).poses}
+        return read_recording(*segments) if segments else Recording([])
 
     def _read_model(self, arm: KatanaArm, rec: CampaignRecorder) -> FloatArray:
         stored = arm.read_model()
@@ -370,12 +425,14 @@ class Campaign:
                 "set; calibrating against it anyway, restore a known set with katanad params restore",
             )
         backup = self.directory / "params-before.yaml"
-        if not backup.exists():
-            write_parameters(
-                backup, stored.params, {"campaign": self.campaign_id, "read": "before the campaign"}
-            )
-        params: FloatArray = stored.params
-        return params
+        if backup.exists():
+            # Resumed: "before" is what the arm held when the campaign began, not what an
+            # earlier run of it may have written back since.
+            return read_parameters(backup)
+        write_parameters(
+            backup, stored.params, {"campaign": self.campaign_id, "read": "before the campaign"}
+        )
+        return stored.params
 
     def _hold(self, arm: KatanaArm) -> None:
         """Quick-stop again, in case the fault came from outside the driver's moves."""

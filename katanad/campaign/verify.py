@@ -13,6 +13,7 @@ import numpy as np
 from drivers.tracker import InsufficientFramesError, PoseSample, SamplingCriteria, sample_pose
 from katanad.campaign.hardware import Hardware, settle
 from katanad.campaign.poses import motion_of
+from katanad.campaign.stop import StopRequested
 from katanad.errors import FaultError
 from katanad.kinematics.inverse import inverse_kinematics
 from katanad.kinematics.model import FloatArray
@@ -33,11 +34,10 @@ class Targets:
 
 @dataclass(frozen=True)
 class Verification:
-    """Per model name: the position error (mm) at each target reached. ``complete`` is False
-    when a stop request cut it short (the models then have fewer targets each)."""
+    """Per model name: the position error (mm) at each target reached. A stop request ends a
+    verification with StopRequested, so a Verification is always complete."""
 
     errors_mm: dict[str, FloatArray]
-    complete: bool = True
 
     def mean(self, model: str) -> float:
         return float(self.errors_mm[model].mean())
@@ -47,9 +47,8 @@ class Verification:
             f"{name}: mean {e.mean():.4f} mm, max {e.max():.4f} mm"
             for name, e in self.errors_mm.items()
         ]
-        cut = "" if self.complete else " (stopped on request)"
         return (
-            f"verification over {len(next(iter(self.errors_mm.values()), []))} targets{cut}: "
+            f"verification over {len(next(iter(self.errors_mm.values()), []))} targets: "
             + "; ".join(parts)
         )
 
@@ -65,15 +64,19 @@ class Verification:
         }
 
 
-def _measure(hw: Hardware, criteria: SamplingCriteria, retries: int) -> PoseSample:
+def _measure(
+    hw: Hardware, criteria: SamplingCriteria, retries: int, stop: threading.Event | None
+) -> PoseSample:
     """The tool where the arm stands, re-sampled like an acquisition pose when too few frames
     were good; a target that cannot be measured at all ends the verification as a fault."""
+    cancelled = None if stop is None else stop.is_set
     for _ in range(retries):
         try:
-            return sample_pose(hw.tracker, hw.base, criteria)
+            return sample_pose(hw.tracker, hw.base, criteria, cancelled)
         except InsufficientFramesError:
-            continue
-    return sample_pose(hw.tracker, hw.base, criteria)  # the last try reports its failure
+            if stop is not None and stop.is_set():
+                raise StopRequested from None
+    return sample_pose(hw.tracker, hw.base, criteria, cancelled)  # the last reports its failure
 
 
 def verification_targets(count: int, seed: int, plan: Plan) -> Targets:
@@ -121,11 +124,12 @@ def verify(
         err: list[float] = []
         for i in indices:
             if stop is not None and stop.is_set():
-                errors[name] = np.array(err)
-                return Verification({k: v for k, v in errors.items() if v.size}, complete=False)
+                raise StopRequested
             hw.arm.move_to(result.q[i], timeout_s=plan["motion"]["move_timeout_s"])
-            state = settle(hw.arm, plan)
-            sample = _measure(hw, criteria, plan["sampling"]["retries"])
+            state = settle(hw.arm, plan, stop)
+            sample = _measure(hw, criteria, plan["sampling"]["retries"], stop)
+            if stop is not None and stop.is_set():
+                raise StopRequested
             e = float(np.linalg.norm(sample.position - targets.position_mm[i]))
             err.append(e)
             if rec is not None:

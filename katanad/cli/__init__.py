@@ -12,7 +12,7 @@ import sys
 from collections.abc import Callable, Sequence
 from types import ModuleType
 
-from katanad import __version__
+import katanad
 from katanad.errors import EXIT_BAD_INPUT, EXIT_FAULT, KatanadError
 
 Handler = Callable[[argparse.Namespace], int]
@@ -33,7 +33,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="katanad", description="Katana 450 calibration daemon")
-    parser.add_argument("--version", action="version", version=f"katanad {__version__}")
+    parser.add_argument("--version", action="version", version=f"katanad {katanad.__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for module in _commands():
         module.register(sub)
@@ -41,7 +41,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:  # loading every sub-command takes a moment: Ctrl-C in it is no traceback either
+        args = build_parser().parse_args(argv)
+    except KeyboardInterrupt:
+        print("katanad: interrupted", file=sys.stderr)
+        return EXIT_FAULT
     handler: Handler = args.handler
     try:
         return handler(args)

@@ -74,6 +74,19 @@ def run(args: argparse.Namespace) -> int:
         return _run_on_service(args)
     if args.connect or args.robot or args.zenoh_config:
         raise InputError("--connect, --robot and --zenoh-config go with --daemon")
+    stop = threading.Event()
+    campaign: Campaign | None = None
+
+    def request_stop(signum: int, _frame: FrameType | None) -> None:
+        # Flags only (the main thread may be in the middle of printing or of a bus call): the
+        # campaign halts the arm within one driver poll period.
+        stop.set()
+        if campaign is not None:
+            campaign.request_stop()
+
+    # First, before the plan is read or anything connects: a stop is never a traceback.
+    signal.signal(signal.SIGTERM, request_stop)
+    signal.signal(signal.SIGINT, request_stop)
     plan = load_plan(args.plan)
     if args.resume is not None:
         if not args.resume.is_dir():
@@ -86,14 +99,6 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(
                 f"--out {directory}: already holds a campaign; use --resume to continue it"
             )
-    stop = threading.Event()
-
-    def request_stop(signum: int, _frame: FrameType | None) -> None:
-        # Only set the flag here: the main thread may be in the middle of printing.
-        stop.set()
-
-    signal.signal(signal.SIGTERM, request_stop)
-    signal.signal(signal.SIGINT, request_stop)
     session = open_session(plan["zenoh"]) if plan["zenoh"]["enabled"] else None
     telemetry = CampaignTelemetry(session, plan.robot)
     try:
@@ -103,6 +108,12 @@ def run(args: argparse.Namespace) -> int:
             if args.resume
             else Campaign(plan, directory, **kwargs)
         )
+        if args.resume and campaign.finished:
+            print(
+                f"campaign {campaign.campaign_id}: already done, nothing to resume; "
+                f"report: {directory / 'report.md'}"
+            )
+            return EXIT_OK
         outcome = campaign.run()
     finally:
         telemetry.close()
