@@ -62,7 +62,7 @@ class Injector:
         self.fired = True
         self.counts[self.name] += 1
         if self.name == "stop-request":
-            self.campaign.stop.set()
+            self.campaign.request_stop()
         else:
             FAULTS[self.name](self.hw)
 
