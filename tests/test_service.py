@@ -16,10 +16,8 @@ import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +26,18 @@ import pytest
 import yaml
 import zenoh
 from netutil import free_port
+from service_fixtures import (
+    ROBOT,
+    Inbox,
+    Service,
+    ask,
+    emulator_process,
+    plan_text,
+    progress_of,
+    start_service,
+    stop_service,
+    wait_idle,
+)
 
 from katanad import __version__
 from katanad.errors import InputError
@@ -39,144 +49,12 @@ from katanad.service.config import validate as validate_config
 from katanad.telemetry import session_config
 
 ROOT = Path(__file__).resolve().parents[1]
-ROBOT = "katana-svc"
 VENV_KATANAD = Path(sys.executable).parent / "katanad"
 
 
 def schema(name: str) -> dict[str, Any]:
     loaded: dict[str, Any] = json.loads(schema_text(name))
     return loaded
-
-
-# -- the service process and its notify socket ----------------------------------------------
-
-
-@dataclass
-class Notifications:
-    """Datagrams received on the fake NOTIFY_SOCKET, with their arrival time."""
-
-    sock: socket.socket
-    received: list[tuple[float, str]] = field(default_factory=list)
-    lock: threading.Lock = field(default_factory=threading.Lock)
-
-    def run(self) -> None:
-        while True:
-            try:
-                data = self.sock.recv(4096)
-            except OSError:
-                return
-            with self.lock:
-                self.received.append((time.monotonic(), data.decode()))
-
-    def lines(self, since: float = 0.0) -> list[tuple[float, str]]:
-        with self.lock:
-            return [
-                (t, line)
-                for t, message in self.received
-                if t >= since
-                for line in message.split("\n")
-            ]
-
-    def wait_for(self, assignment: str, timeout_s: float = 30.0) -> float:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            for t, line in self.lines():
-                if line == assignment or line.startswith(assignment):
-                    return t
-            time.sleep(0.05)
-        raise AssertionError(f"no {assignment} in {self.lines()}")
-
-
-@dataclass
-class Service:
-    proc: subprocess.Popen[str]
-    endpoint: str
-    data: Path
-    notify: Notifications
-    log: Path
-    config: Path
-
-    def log_text(self) -> str:
-        return self.log.read_text(encoding="utf-8", errors="replace")
-
-
-def start_service(
-    workdir: Path,
-    robot: str = ROBOT,
-    control: bool = True,
-    scheme: str = "tcp",
-    zenoh_file: str | None = None,
-    hardware: dict[str, Any] | None = None,
-) -> Service:
-    port = free_port()
-    endpoint = f"{scheme}/127.0.0.1:{port}"
-    data = workdir / "data"
-    config = workdir / "katanad.yaml"
-    config.write_text(
-        yaml.safe_dump(
-            {
-                "robot": robot,
-                # Heartbeats at 300 ms: a loaded 2-core CI machine must not make a node "lost".
-                "bus": {"kind": "emulator", "speed": 0, "heartbeat_ms": 300},
-                "tracker": {"protocol": "ndi"},
-                **(hardware or {}),
-                "zenoh": {
-                    "listen": [endpoint],
-                    "multicast_scouting": False,
-                    "config_file": zenoh_file,
-                },
-                "service": {
-                    "data_directory": str(data),
-                    "joint_state_hz": 10,
-                    "tracker_pose_hz": 5,
-                    "shutdown_grace_s": 7,
-                },
-                "control": {"enabled": control},
-            }
-        ),
-        encoding="utf-8",
-    )
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    sock_path = workdir / "notify.sock"
-    sock.bind(str(sock_path))
-    notify = Notifications(sock)
-    threading.Thread(target=notify.run, daemon=True).start()
-    env = dict(os.environ)
-    env.update(
-        NOTIFY_SOCKET=str(sock_path),
-        WATCHDOG_USEC="1000000",  # pings expected every 0.5 s
-        KATANAD_LOCK_DIR=str(workdir),
-    )
-    env.pop("WATCHDOG_PID", None)
-    env.pop("JOURNAL_STREAM", None)
-    log = workdir / "serve.log"
-    with log.open("w") as out:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "katanad", "serve", "--config", str(config)],
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            env=env,
-            cwd=workdir,
-            text=True,
-        )
-    service = Service(proc, endpoint, data, notify, log, config)
-    try:
-        notify.wait_for("READY=1", 60)
-    except AssertionError:
-        proc.kill()
-        raise AssertionError(service.log_text()) from None
-    return service
-
-
-def stop_service(service: Service) -> None:
-    if service.proc.poll() is None:
-        service.proc.send_signal(signal.SIGTERM)
-        try:
-            service.proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            service.proc.kill()
-            service.proc.wait()
-    service.notify.sock.close()
 
 
 @pytest.fixture(scope="module")
@@ -205,82 +83,6 @@ def session(service: Service) -> Iterator[zenoh.Session]:
         yield s
     finally:
         s.close()  # type: ignore[no-untyped-call]
-
-
-# -- a Zenoh client ---------------------------------------------------------------------------
-
-
-def ask(session: zenoh.Session, suffix: str, payload: str | None = None) -> Any:
-    """The JSON reply of katana/<robot>/<suffix>; retried while the peers find each other."""
-    deadline = time.monotonic() + 15
-    while time.monotonic() < deadline:
-        for reply in session.get(f"katana/{ROBOT}/{suffix}", payload=payload, timeout=5):
-            assert reply.ok is not None, reply.err
-            return json.loads(reply.ok.payload.to_bytes())
-        time.sleep(0.2)
-    raise AssertionError(f"no reply on {suffix}")
-
-
-class Inbox:
-    """Everything published under katana/<robot>/**, by key."""
-
-    def __init__(self, session: zenoh.Session) -> None:
-        self.messages: queue.Queue[tuple[str, dict[str, Any]]] = queue.Queue()
-        self.subscriber = session.declare_subscriber(f"katana/{ROBOT}/**", self._receive)
-
-    def _receive(self, sample: zenoh.Sample) -> None:
-        self.messages.put((str(sample.key_expr), json.loads(sample.payload.to_bytes())))
-
-    def until(self, want: Any, timeout_s: float = 60.0) -> list[tuple[str, dict[str, Any]]]:
-        """Messages up to and including the first for which ``want(key, payload)`` holds."""
-        seen = []
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            try:
-                item = self.messages.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            seen.append(item)
-            if want(*item):
-                return seen
-        raise AssertionError(f"timed out; last messages: {seen[-5:]}")
-
-    def close(self) -> None:
-        self.subscriber.undeclare()  # type: ignore[no-untyped-call]
-
-
-def plan_text(settle_s: float = 0.0, **extra: Any) -> str:
-    doc: dict[str, Any] = {
-        "robot": ROBOT,
-        "poses": {"count": 30, "seed": 5},
-        "motion": {"settle_s": settle_s},
-        "sampling": {"frames": 10, "min_frames": 6},
-        "verification": {"count": 5},
-    }
-    doc.update(extra)
-    return yaml.safe_dump(doc)
-
-
-def progress_of(campaign_id: str, phases: tuple[str, ...] | None = None, pose: int = 0) -> Any:
-    def want(key: str, payload: dict[str, Any]) -> bool:
-        return (
-            key.endswith("/campaign/progress")
-            and payload.get("campaign_id") == campaign_id
-            and (phases is None or payload["phase"] in phases)
-            and payload["pose"] >= pose
-        )
-
-    return want
-
-
-def wait_idle(session: zenoh.Session, timeout_s: float = 20.0) -> dict[str, Any]:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        status: dict[str, Any] = ask(session, "status")
-        if not status["campaign"]["running"]:
-            return status
-        time.sleep(0.1)
-    raise AssertionError("the campaign did not end")
 
 
 # -- the tests --------------------------------------------------------------------------------
@@ -371,7 +173,7 @@ def test_start_refuses_bad_plans_with_the_cli_texts(
         assert reply["error"].startswith("plan: output.directory:")
         assert "leaves the service's data directory" in reply["error"]
 
-    reply = ask(session, "control/abort")
+    reply = ask(session, "control/abort", json.dumps({"campaign_id": "all"}))
     assert reply == {"ok": False, "error": "no campaign is running", "exit_code": 1}
     assert ask(session, "status")["campaign"]["last"] is None  # nothing was started
 
@@ -731,13 +533,19 @@ def test_tls_and_access_control_as_documented(workdir: Path) -> None:
             for who in ("operator", "viewer", None)
         }
 
-        def answers(who: str | None, suffix: str, timeout_s: float) -> list[Any]:
+        abort_all = json.dumps({"campaign_id": "all"})
+
+        def answers(
+            who: str | None, suffix: str, timeout_s: float, payload: str | None = None
+        ) -> list[Any]:
             replies: list[Any] = []
             deadline = time.monotonic() + timeout_s
             while not replies and time.monotonic() < deadline:
                 replies = [
                     json.loads(r.ok.payload.to_bytes())
-                    for r in sessions[who].get(f"katana/{robot}/{suffix}", timeout=1.5)
+                    for r in sessions[who].get(
+                        f"katana/{robot}/{suffix}", payload=payload, timeout=1.5
+                    )
                     if r.ok is not None
                 ]
             return replies
@@ -745,12 +553,12 @@ def test_tls_and_access_control_as_documented(workdir: Path) -> None:
         try:
             # An operator may watch and control.
             assert answers("operator", "status", 15)[0]["robot"] == robot
-            assert answers("operator", "control/abort", 10) == [
+            assert answers("operator", "control/abort", 10, abort_all) == [
                 {"ok": False, "error": "no campaign is running", "exit_code": 1}
             ]
             # A viewer may watch; the same session's control queries get no answer.
             assert answers("viewer", "status", 15)[0]["control"] == {"enabled": True}
-            assert answers("viewer", "control/abort", 2) == []
+            assert answers("viewer", "control/abort", 2, abort_all) == []
             assert answers("viewer", "status", 5)  # still connected: it was the ACL
             # Without a lab certificate nothing gets through (the others got in meanwhile).
             assert answers(None, "status", 2) == []
@@ -873,32 +681,18 @@ def test_no_ready_and_exit_1_when_the_arm_is_off(tmp_path: Path) -> None:
 def test_bus_lost_while_idle_exits_1_for_a_restart(tmp_path: Path) -> None:
     """The arm on a real bus (the emulator as its own process, over socketcand): freeze it, the
     heartbeats stop, the service reports the fault and exits 1 so systemd restarts it."""
-    emulate = subprocess.Popen(
-        [sys.executable, "-m", "katanad", "emulate", "--can-port", "0", "--tracker-port", "0",
-         "--speed", "0", "--state", str(tmp_path)],
-        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-    )  # fmt: skip
-    try:
-        assert emulate.stdout is not None
-        ready = emulate.stdout.readline()
-        match = re.search(
-            r"can=socketcand://127\.0\.0\.1:(\d+)/can0 tracker=127\.0\.0\.1:(\d+)", ready
-        )
-        assert match, ready
+    with emulator_process(tmp_path) as emulator:
         workdir = tmp_path / "svc"
         workdir.mkdir()
-        config = {
-            "bus": {"kind": "can", "interface": "socketcand", "host": "127.0.0.1",
-                    "port": int(match[1]), "heartbeat_ms": 300},
-            "tracker": {"protocol": "ndi", "host": "127.0.0.1", "port": int(match[2])},
-        }  # fmt: skip
-        served = start_service(workdir, robot="katana-svc-can", control=False, hardware=config)
+        served = start_service(
+            workdir, robot="katana-svc-can", control=False, hardware=emulator.hardware()
+        )
         try:
-            os.kill(emulate.pid, signal.SIGSTOP)
+            os.kill(emulator.proc.pid, signal.SIGSTOP)
             frozen = time.monotonic()
             code = served.proc.wait(timeout=20)
         finally:
-            os.kill(emulate.pid, signal.SIGCONT)
+            os.kill(emulator.proc.pid, signal.SIGCONT)
             stop_service(served)
         assert code == 1
         log = served.log_text()
@@ -908,9 +702,3 @@ def test_bus_lost_while_idle_exits_1_for_a_restart(tmp_path: Path) -> None:
         status = [line for t, line in served.notify.lines(frozen) if line.startswith("STATUS=")]
         # (the frozen tracker, same process, may be reported first)
         assert any(line.startswith("STATUS=bus fault: joint") for line in status), status
-    finally:
-        emulate.send_signal(signal.SIGTERM)
-        try:
-            emulate.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            emulate.kill()

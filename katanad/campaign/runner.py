@@ -148,7 +148,7 @@ class Campaign:
         done = self._completed()
         if hardware is not None:  # the caller (the service) owns the bus and its lock
             return self._run_with(hardware, poses, split, done)
-        with RobotLock(self.plan.robot), connect(self.plan) as connected:
+        with RobotLock(self.plan.robot, self.plan["bus"]), connect(self.plan) as connected:
             return self._run_with(connected, poses, split, done)
 
     # -- the phases --------------------------------------------------------------------------

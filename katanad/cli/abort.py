@@ -27,7 +27,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         metavar="FILE",
         help="Zenoh JSON5 config for TLS / access control (docs/LAB.md)",
     )
-    p.add_argument("--campaign", help="abort only if this campaign id is the one running")
+    p.add_argument(
+        "--campaign", help="abort only if this campaign id is the one running (default: any)"
+    )
     p.add_argument(
         "--timeout", type=float, default=60.0, help="wait this long for the campaign to end"
     )
@@ -37,7 +39,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 def run(args: argparse.Namespace) -> int:
     with ServiceClient(args.robot, args.connect, args.zenoh_config) as client:
         client.follow()
-        payload = json.dumps({"campaign_id": args.campaign} if args.campaign else {})
+        payload = json.dumps({"campaign_id": args.campaign or "all"})
         reply = client.control("abort", payload)
         if not reply.get("ok"):
             print(f"katanad abort: refused: {reply.get('error')}", file=sys.stderr)

@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
             "run `katanad emulate` and point the plan at it over socketcand"
         )
     params = None if args.action == "read" else read_parameters(args.file)
-    with RobotLock(plan.robot), KatanaArm(bus_config(plan), arm_settings(plan)) as arm:
+    with RobotLock(plan.robot, plan["bus"]), KatanaArm(bus_config(plan), arm_settings(plan)) as arm:
         if params is not None:
             arm.write_model(params, zlib.crc32(args.file.read_bytes()))
             print(f"{args.action}: {args.file} written, read back and stored in all six nodes")

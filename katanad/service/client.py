@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import yaml
 import zenoh
 
 from katanad.errors import FaultError
@@ -83,13 +84,20 @@ class ServiceClient:
         )
 
     def control(self, action: str, payload: str) -> Any:
-        """The reply of ``control/<action>``; a service without control says so at once."""
+        """The reply of ``control/<action>``; a service without control says so at once.
+
+        A start's plan that leaves ``robot`` to its default gets the robot this client
+        addresses written in: the service starts only plans that name its robot."""
         status = self.query("status")
         if not status.get("control", {}).get("enabled"):
             raise FaultError(
                 f"the {self.robot} service does not take campaign control over Zenoh "
                 "(control.enabled is false in its config)"
             )
+        if action == "start":
+            doc = yaml.safe_load(payload)
+            if isinstance(doc, dict) and "robot" not in doc:
+                payload = yaml.safe_dump({"robot": self.robot, **doc}, sort_keys=False)
         return self.query(f"control/{action}", payload)
 
 

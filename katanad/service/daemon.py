@@ -10,8 +10,15 @@ campaign publishes ``state/joints`` after each pose itself).
 Keys (DESIGN.md section 9): ``katana/<robot>/state/joints``, ``.../tracker/pose``,
 ``.../campaign/{progress,events}``, ``.../calibration/result``; queryable ``.../status``;
 liveliness token ``.../alive``; with ``control.enabled``: queryables ``.../control/start`` (payload:
-plan YAML) and ``.../control/abort``. Replies are JSON: ``{"ok": true, "campaign_id": ...}`` or
-``{"ok": false, "error": "..."}``.
+plan YAML) and ``.../control/abort`` (payload ``{"campaign_id": "<id>" | "all"}``). Replies are
+JSON: ``{"ok": true, "campaign_id": ...}`` or ``{"ok": false, "error": "..."}``, each on the
+queryable's own key, so a wildcard query tells who answered.
+
+Control moves the arm, so it acts only on a request addressed to it: a query on the control key
+itself (no wildcard: ``katana/**`` is what discovery tools send) with a well-formed payload. A
+wildcard query gets no answer from the control keys (discovery sees ``status`` only); a
+malformed request on the exact key is refused, changes nothing, and is logged and published on
+``.../campaign/events`` (kind ``refused``).
 """
 
 from __future__ import annotations
@@ -40,6 +47,7 @@ from drivers.tracker import TrackerError, TrackerFrame
 from katanad import __version__
 from katanad.campaign.hardware import Hardware, arm_settings, connect
 from katanad.campaign.lock import RobotLock
+from katanad.campaign.poses import plan_poses
 from katanad.campaign.runner import Campaign, Outcome, prepare_directory
 from katanad.errors import FaultError, InputError, KatanadError
 from katanad.plan import Plan, validate
@@ -157,13 +165,55 @@ def _node_name(node: int) -> str:
     return "gripper" if node == 6 else f"joint {node}"
 
 
-def _reply(query: zenoh.Query, payload: Mapping[str, Any]) -> None:
+def _reply(query: zenoh.Query, own_key: str, payload: Mapping[str, Any]) -> None:
+    """Answer on the queryable's own key, not the query's: replies to ``katana/*/status`` from
+    two robots then differ by key, and consolidation cannot merge them into one."""
     try:
-        query.reply(query.key_expr, json.dumps(payload), encoding=zenoh.Encoding.APPLICATION_JSON)
+        query.reply(own_key, json.dumps(payload), encoding=zenoh.Encoding.APPLICATION_JSON)
     except zenoh.ZError as exc:  # the querier gave up (timeout): nothing to tell it any more
-        log.warning("reply to %s not delivered: %s", query.key_expr, exc)
+        log.warning("reply to %s on %s not delivered: %s", query.key_expr, own_key, exc)
     finally:
         query.drop()
+
+
+def _payload_text(query: zenoh.Query) -> str:
+    """The query's payload as text ('' for none)."""
+    if query.payload is None:
+        return ""
+    try:
+        return query.payload.to_bytes().decode("utf-8")
+    except UnicodeDecodeError:
+        raise InputError("request: the payload is not UTF-8 text") from None
+
+
+def _confined(data: Path, given: str) -> Path | None:
+    """The real path ``given`` names (relative to ``data``, or absolute), symlinks resolved; None
+    if that is outside ``data``. Real, not lexical: a symlink under ``data`` may point anywhere."""
+    real = Path(os.path.realpath(data / given))
+    return real if real == data or data in real.parents else None
+
+
+_ABORT_USAGE = 'send {"campaign_id": "<id>"} or {"campaign_id": "all"}'
+
+
+def _abort_target(text: str) -> str:
+    """The campaign an abort request names (an id, or ``all``); InputError unless well-formed."""
+    if not text.strip():
+        raise InputError(f"abort: no request given; {_ABORT_USAGE}")
+    try:
+        request = json.loads(text)
+    except ValueError:
+        raise InputError(f"abort: not JSON; {_ABORT_USAGE}") from None
+    if not isinstance(request, dict):
+        raise InputError(f"abort: expected a JSON object; {_ABORT_USAGE}")
+    unknown = sorted(str(k) for k in request if k != "campaign_id")
+    if unknown:
+        raise InputError(f"abort: {unknown[0]}: unknown key (known: campaign_id)")
+    target = request.get("campaign_id")
+    if not isinstance(target, str) or not target:
+        got = "nothing" if target is None else json.dumps(target)[:60]
+        raise InputError(f'abort: campaign_id: expected a campaign id or "all", got {got}')
+    return target
 
 
 class Service:
@@ -203,7 +253,7 @@ class Service:
         self._set_phase("connecting to bus and tracker")
         hardware_plan = self.config.hardware_plan()
         with contextlib.ExitStack() as stack:
-            stack.enter_context(RobotLock(self.robot))
+            stack.enter_context(RobotLock(self.robot, self.config["bus"]))
             try:
                 hw = stack.enter_context(connect(hardware_plan))
             except (BusError, TrackerError) as exc:
@@ -353,7 +403,11 @@ class Service:
             "control/abort": self._abort,
         }
         for name, queryable in queryables.items():
+            own_key = key(self.robot, name)
             while (query := queryable.try_recv()) is not None:
+                if name != "status" and str(query.key_expr) != own_key:
+                    self._unaddressed(name, query)
+                    continue
                 try:
                     payload = handlers[name](query)
                 except KatanadError as exc:
@@ -361,7 +415,39 @@ class Service:
                 except Exception as exc:  # a bug must not take the service down mid-campaign
                     log.exception("%s query failed", name)
                     payload = {"ok": False, "error": f"internal error: {exc!r}", "exit_code": 1}
-                _reply(query, payload)
+                if name != "status" and not payload["ok"]:
+                    self._refused(name, payload["error"])
+                _reply(query, own_key, payload)
+
+    def _unaddressed(self, name: str, query: zenoh.Query) -> None:
+        """A wildcard query reached a control key: discovery (no payload) or a request sent to
+        no key in particular. Either way no answer: only the status key answers a wildcard."""
+        try:
+            if query.payload is None or not query.payload.to_bytes():
+                log.debug("%s: discovery query on %s left to status", name, query.key_expr)
+                return
+            self._refused(
+                name,
+                f"a query on {query.key_expr} is not addressed to {key(self.robot, name)}; "
+                "control acts only on a query on its exact key",
+            )
+        finally:
+            query.drop()
+
+    def _refused(self, name: str, error: str) -> None:
+        """Every refused control request is logged and published, so an operator sees who
+        tried what even when the asker does not report it."""
+        log.warning("%s refused: %s", name, error)
+        if self._telemetry is not None:
+            self._telemetry.publish(
+                "campaign/events",
+                {
+                    "kind": "refused",
+                    "message": f"{name}: {error}",
+                    "pose_index": None,
+                    "stamp": time.time(),
+                },
+            )
 
     def status(self) -> dict[str, Any]:
         """``katanad.ServiceStatus``: the reply to ``katana/<robot>/status``."""
@@ -446,7 +532,12 @@ class Service:
                 "campaign_id": running,
                 "exit_code": 1,
             }
-        text = "" if query.payload is None else query.payload.to_string()
+        text = _payload_text(query)
+        if not text.strip():
+            raise InputError(
+                "plan: none given; control/start takes a plan YAML naming this service's robot "
+                f"(robot: {self.robot})"
+            )
         try:
             doc = yaml.safe_load(text)
         except yaml.YAMLError as exc:
@@ -464,18 +555,22 @@ class Service:
         }
 
     def admit(self, doc: Any) -> tuple[Plan, list[str]]:
-        """The plan a remote start may run here: validated as the CLI validates it, for this
-        robot, on this service's bus and tracker, writing only under the data directory."""
+        """The plan a remote start may run here: validated as the CLI validates it, naming this
+        robot, on this service's bus and tracker, reading and writing only under the data
+        directory (real paths: a symlink there that leads out is refused)."""
         validate(doc, "plan")  # the CLI's checks and texts first
-        assert isinstance(doc, dict) or doc is None
-        given: dict[str, Any] = dict(doc or {})
-        notes = []
-        robot = given.get("robot", self.robot)
-        if robot != self.robot:
+        if not isinstance(doc, dict) or "robot" not in doc:
+            # The schema's default robot must not make an empty or partial request a start.
             raise InputError(
-                f"plan: robot: {json.dumps(robot)} is not this service's robot {json.dumps(self.robot)}"
+                f"plan: robot: missing; a plan started over Zenoh names its robot ({self.robot})"
             )
-        given["robot"] = self.robot
+        given: dict[str, Any] = dict(doc)
+        notes = []
+        if given["robot"] != self.robot:
+            raise InputError(
+                f"plan: robot: {json.dumps(given['robot'])} is not this service's robot "
+                f"{json.dumps(self.robot)}"
+            )
         for section in ("bus", "tracker", "zenoh"):
             if section in given:
                 notes.append(f"{section}: the service's own settings are used, the plan's ignored")
@@ -483,26 +578,41 @@ class Service:
         given["tracker"] = dict(self.config["tracker"])
         given["zenoh"] = {"enabled": True}
         plan = validate(given, "plan")
-        poses_file = plan["poses"]["file"]
+        data = Path(os.path.realpath(self.config.data_directory))
         if plan["poses"]["generator"] == "list":
-            if not Path(poses_file).is_absolute():
-                raise InputError(
-                    f"plan: poses.file: {json.dumps(poses_file)}: a relative path means nothing to "
-                    "the service; give an absolute path on the service's machine"
-                )
-            if not Path(poses_file).is_file():
-                raise InputError(f"plan: poses.file: {poses_file}: no such file on the service")
-        data = self.config.data_directory.resolve()
-        wanted = data / plan["output"]["directory"]  # an absolute directory replaces ``data``
-        resolved = Path(os.path.normpath(wanted))
-        if resolved != data and data not in resolved.parents:
+            self._admit_poses_file(plan, data)
+        output = _confined(data, plan["output"]["directory"])
+        if output is None:
             raise InputError(
                 f"plan: output.directory: {json.dumps(plan['output']['directory'])} leaves the "
                 f"service's data directory {data}; campaigns are kept under it"
             )
-        plan["output"]["directory"] = str(resolved)
-        notes.append(f"output.directory: {resolved}")
+        plan["output"]["directory"] = str(output)
+        notes.append(f"output.directory: {output}")
         return plan, notes
+
+    def _admit_poses_file(self, plan: Plan, data: Path) -> None:
+        """``poses.file``, confined like the output, and loaded now, so that a bad file is
+        refused before anything moves. Its errors quote the file's cells: they are replaced by
+        one that does not, since the reply goes to whoever asked."""
+        given = plan["poses"]["file"]
+        where = f"plan: poses.file: {json.dumps(given)}"
+        real = _confined(data, given)
+        if real is None:
+            raise InputError(
+                f"{where} is outside the service's data directory {data}; "
+                "pose lists are read only from under it"
+            )
+        if not real.is_file():
+            raise InputError(f"{where}: no such file under the service's data directory {data}")
+        plan["poses"]["file"] = str(real)
+        try:
+            plan_poses(plan)
+        except InputError:
+            raise InputError(
+                f"{where}: not a usable pose list (a CSV with columns q1..q5 in degrees within "
+                "the joint limits); `katanad poses` on the service's machine says what is wrong"
+            ) from None
 
     def _campaign_directory(self, plan: Plan) -> Path:
         stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
@@ -589,15 +699,12 @@ class Service:
         thread.start()
 
     def _abort(self, query: zenoh.Query) -> dict[str, Any]:
+        wanted = _abort_target(_payload_text(query))
         running = self._running
         if running is None:
             return {"ok": False, "error": "no campaign is running", "exit_code": 1}
-        wanted = None
-        if query.payload is not None and query.payload.to_bytes().strip():
-            with contextlib.suppress(ValueError, AttributeError):
-                wanted = json.loads(query.payload.to_bytes()).get("campaign_id")
         campaign_id = running.campaign.campaign_id
-        if wanted not in (None, campaign_id):
+        if wanted not in ("all", campaign_id):
             return {
                 "ok": False,
                 "error": f"campaign {wanted} is not running (running: {campaign_id})",
