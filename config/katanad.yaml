@@ -28,7 +28,7 @@ service:
   data_directory: /var/lib/katanad   # campaigns started over Zenoh land under here (StateDirectory)
   joint_state_hz: 10            # katana/<robot>/state/joints while no campaign runs
   tracker_pose_hz: 10           # katana/<robot>/tracker/pose while no campaign runs; 0 = off
-  shutdown_grace_s: 7           # SIGTERM mid-campaign: finish the pose, else quick-stop
+  shutdown_grace_s: 1.5         # SIGTERM mid-campaign: the arm halts at once; then quick-stop
 
 control:
   enabled: false                # true: katana/<robot>/control/start and .../abort are served

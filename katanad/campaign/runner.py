@@ -168,7 +168,7 @@ class Campaign:
         done = {int(p["pose_index"]): p for p in self._earlier.poses}
         if hardware is not None:  # the caller (the service) owns the bus and its lock
             return self._run_with(hardware, poses, split, done)
-        with RobotLock(self.plan.robot), connect(self.plan) as connected:
+        with RobotLock(self.plan.robot, self.plan["bus"]), connect(self.plan) as connected:
             return self._run_with(connected, poses, split, done)
 
     # -- the phases --------------------------------------------------------------------------

@@ -72,8 +72,9 @@ SCHEMA: dict[str, list[Key]] = {
         key(
             "shutdown_grace_s",
             number(0.0),
-            7.0,
-            "SIGTERM during a campaign: wait this long for the pose in progress, then quick-stop",
+            1.5,
+            "SIGTERM during a campaign: the campaign halts the arm at once; wait this long for it "
+            "to close its recording, then quick-stop from the service regardless",
         ),
     ],
     "control": [
