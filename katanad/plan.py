@@ -9,6 +9,7 @@ Every error names the key path and what was expected, e.g.
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -90,6 +91,22 @@ def text() -> tuple[Checker, str]:
         return v
 
     return check, "a non-empty string"
+
+
+_ROBOT_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+
+
+def robot_id() -> tuple[Checker, str]:
+    """A robot id is one Zenoh key chunk and part of file names: no ``*``, ``$``, ``/``, ``?``,
+    ``#`` or spaces, so ``katana/<robot>/...`` can never be a wildcard that other robots match."""
+    expected = "a robot id: 1-64 letters, digits, '.', '_' or '-', starting with a letter or digit"
+
+    def check(v: Any) -> str:
+        if not isinstance(v, str) or not _ROBOT_ID.fullmatch(v):
+            raise _Unexpected(expected)
+        return v
+
+    return check, expected
 
 
 def optional_text() -> tuple[Checker, str]:
@@ -184,7 +201,7 @@ SCHEMA: dict[str, list[Key]] = {
     "": [
         key(
             "robot",
-            text(),
+            robot_id(),
             "katana-emu",
             "robot id: names the Zenoh keys katana/<robot>/... and the recording",
         ),

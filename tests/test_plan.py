@@ -125,3 +125,10 @@ def test_optimal_poses_are_better_conditioned_than_random_ones() -> None:
     assert (
         optimal.identifiability.observability()["O1"] > cube.identifiability.observability()["O1"]
     )
+
+
+@pytest.mark.parametrize("robot", ["*", "katana/*", "a b", "arm$", "", "-x", "x" * 65, 7])
+def test_a_robot_id_that_would_be_a_wildcard_or_path_is_refused(robot: object) -> None:
+    # katana/<robot>/... must be one concrete key: `*` would let one robot's queries match others.
+    with pytest.raises(InputError, match="robot: expected a robot id"):
+        validate({"robot": robot})

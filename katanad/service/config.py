@@ -21,6 +21,7 @@ from katanad.plan import (
     key,
     number,
     optional_text,
+    robot_id,
     text,
 )
 from katanad.telemetry import zenoh_config
@@ -29,7 +30,7 @@ DEFAULT_LISTEN = ["tcp/127.0.0.1:7447"]
 
 SCHEMA: dict[str, list[Key]] = {
     "": [
-        key("robot", text(), "katana-emu", "robot id: the Zenoh keys katana/<robot>/..."),
+        key("robot", robot_id(), "katana-emu", "robot id: the Zenoh keys katana/<robot>/..."),
     ],
     "bus": plans.SCHEMA["bus"],
     "tracker": plans.SCHEMA["tracker"],
