@@ -7,6 +7,12 @@ EXIT_FAULT = 1
 EXIT_BAD_INPUT = 2
 
 
+def clip(text: str, limit: int = 80) -> str:
+    """``text`` cut to ``limit`` characters: a message never echoes an unbounded value (a hostile
+    plan's 300 MB string must not become a 300 MB reply)."""
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 class KatanadError(Exception):
     """Base of every error katanad reports to a user as a message rather than a traceback."""
 

@@ -9,15 +9,15 @@ Every error names the key path and what was expected, e.g.
 from __future__ import annotations
 
 import json
+import math
 import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from katanad.errors import InputError
+from katanad.errors import InputError, clip
+from katanad.interchange.yaml_input import MAX_DOCUMENT_BYTES, load_yaml
 from katanad.kinematics.model import PARAMETER_NAMES
 
 Checker = Callable[[Any], Any]  # returns the normalised value or raises _Unexpected(expected)
@@ -39,7 +39,12 @@ class Key:
 
 
 def _show(value: Any) -> str:
-    return json.dumps(value) if isinstance(value, str | int | float | bool | None) else repr(value)
+    shown = json.dumps(value) if isinstance(value, str | int | float | bool | None) else repr(value)
+    return clip(shown)
+
+
+def _finite_number(v: Any) -> bool:
+    return not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
 
 
 def integer(minimum: int | None = None, maximum: int | None = None) -> tuple[Checker, str]:
@@ -58,15 +63,25 @@ def integer(minimum: int | None = None, maximum: int | None = None) -> tuple[Che
     return check, expected
 
 
-def number(minimum: float | None = None, exclusive: bool = False) -> tuple[Checker, str]:
-    expected = "a number" + (
-        "" if minimum is None else f" {'>' if exclusive else '>='} {minimum:g}"
-    )
+def number(
+    minimum: float | None = None, exclusive: bool = False, maximum: float | None = None
+) -> tuple[Checker, str]:
+    """A finite number (``.nan`` and ``.inf`` are YAML numbers too, and never a setting)."""
+    low = "" if minimum is None else f"{'>' if exclusive else '>='} {minimum:g}"
+    if maximum is None:
+        expected = "a finite number" + (f" {low}" if low else "")
+    elif minimum is None:
+        expected = f"a finite number <= {maximum:g}"
+    else:
+        opening = "(" if exclusive else "["
+        expected = f"a number in {opening}{minimum:g}, {maximum:g}]"
 
     def check(v: Any) -> float:
-        if isinstance(v, bool) or not isinstance(v, int | float):
+        if not _finite_number(v):
             raise _Unexpected(expected)
         if minimum is not None and (v <= minimum if exclusive else v < minimum):
+            raise _Unexpected(expected)
+        if maximum is not None and v > maximum:
             raise _Unexpected(expected)
         return float(v)
 
@@ -127,30 +142,27 @@ def boolean() -> tuple[Checker, str]:
     return check, "true or false"
 
 
-def vector(length: int, positive: bool = False) -> tuple[Checker, str]:
-    expected = f"a list of {length} {'positive ' if positive else ''}numbers"
+def vector(length: int, bound: float) -> tuple[Checker, str]:
+    expected = f"a list of {length} numbers within ±{bound:g}"
 
     def check(v: Any) -> list[float]:
         if not isinstance(v, list) or len(v) != length:
             raise _Unexpected(expected)
-        if any(
-            isinstance(x, bool) or not isinstance(x, int | float) or (positive and x <= 0)
-            for x in v
-        ):
+        if any(not _finite_number(x) or abs(x) > bound for x in v):
             raise _Unexpected(expected)
         return [float(x) for x in v]
 
     return check, expected
 
 
-def per_joint(minimum: float) -> tuple[Checker, str]:
+def per_joint(minimum: float, maximum: float) -> tuple[Checker, str]:
     """A number for all five joints, or a list of five."""
-    expected = f"a number > {minimum:g} or a list of 5 such numbers"
+    expected = f"a number in ({minimum:g}, {maximum:g}] or a list of 5 such numbers"
 
     def check(v: Any) -> list[float]:
         values = v if isinstance(v, list) else [v] * 5
         if len(values) != 5 or any(
-            isinstance(x, bool) or not isinstance(x, int | float) or x <= minimum for x in values
+            not _finite_number(x) or not minimum < x <= maximum for x in values
         ):
             raise _Unexpected(expected)
         return [float(x) for x in values]
@@ -164,7 +176,7 @@ def markers() -> tuple[Checker, str]:
     def check(v: Any) -> list[list[float]]:
         if not isinstance(v, list) or len(v) < 3:
             raise _Unexpected(expected)
-        return [vector(3)[0](p) for p in v]
+        return [vector(3, _MAX_LENGTH_MM)[0](p) for p in v]
 
     return check, expected
 
@@ -191,6 +203,14 @@ def endpoints() -> tuple[Checker, str]:
         return [str(x) for x in v]
 
     return check, expected
+
+
+#: Upper bounds on the work a plan can ask for: a campaign of MAX_POSES poses already takes days
+#: on a real arm, and choosing among more candidates than this buys nothing measurable.
+MAX_POSES = 1000
+MAX_CANDIDATES = 5000
+_MAX_SEED = 2**32 - 1
+_MAX_LENGTH_MM = 1000.0  # marker positions in the tool frame
 
 
 def key(name: str, spec: tuple[Checker, str], default: Any, doc: str) -> Key:
@@ -220,7 +240,7 @@ SCHEMA: dict[str, list[Key]] = {
             "python-can interface (socketcan, pcan, kvaser, slcan, socketcand, virtual)",
         ),
         key("channel", text(), "can0", "python-can channel"),
-        key("bitrate", integer(10_000), 1_000_000, "bit rate, bit/s"),
+        key("bitrate", integer(10_000, 1_000_000), 1_000_000, "bit rate, bit/s"),
         key("host", optional_text(), None, "socketcand server host (interface socketcand only)"),
         key("port", integer(1, 65535), 29536, "socketcand server port"),
         key(
@@ -229,10 +249,15 @@ SCHEMA: dict[str, list[Key]] = {
             None,
             "emulator only: truth file (default: the paper's Table 2 arm)",
         ),
-        key("speed", number(0.0), 0.0, "emulator only: time factor, 0 = moves complete instantly"),
+        key(
+            "speed",
+            number(0.0, maximum=100.0),
+            0.0,
+            "emulator only: time factor, 0 = moves complete instantly",
+        ),
         key(
             "heartbeat_ms",
-            integer(10),
+            integer(10, 10_000),
             100,
             "heartbeat period asked of the nodes; 3 missed = fault",
         ),
@@ -246,7 +271,12 @@ SCHEMA: dict[str, list[Key]] = {
         ),
         key("host", text(), "127.0.0.1", "tracker host"),
         key("port", integer(1, 65535), 8765, "tracker port"),
-        key("timeout_s", number(0.0, exclusive=True), 2.0, "every socket operation's timeout"),
+        key(
+            "timeout_s",
+            number(0.0, exclusive=True, maximum=60.0),
+            2.0,
+            "every socket operation's timeout",
+        ),
         key(
             "markers_mm",
             markers(),
@@ -255,13 +285,13 @@ SCHEMA: dict[str, list[Key]] = {
         ),
         key(
             "base_translation_mm",
-            vector(3),
+            vector(3, 10_000.0),
             [55.0, 55.0, 201.5],
             "nominal base origin in the tracker frame (paper: structural base offset)",
         ),
         key(
             "base_rotation_deg",
-            vector(3),
+            vector(3, 360.0),
             [0.0, 0.0, 0.0],
             "rotation vector of the base axes in the tracker frame",
         ),
@@ -273,27 +303,44 @@ SCHEMA: dict[str, list[Key]] = {
             "iso9283-cube",
             "how the poses are chosen",
         ),
-        key("count", integer(20), 118, "number of measurement poses"),
-        key("seed", integer(0), 0, "seed of the pose draw"),
+        key("count", integer(20, MAX_POSES), 118, "number of measurement poses"),
+        key("seed", integer(0, _MAX_SEED), 0, "seed of the pose draw"),
         key("file", optional_text(), None, "generator list: CSV with q1..q5"),
-        key("candidates", integer(20), 1000, "generator optimal: cube candidates to choose from"),
-        key("floor_clearance_mm", number(0.0), 50.0, "arm kept this far above the table"),
-        key("joint_margin_deg", number(0.0), 5.0, "poses kept this far inside the joint limits"),
+        key(
+            "candidates",
+            integer(20, MAX_CANDIDATES),
+            1000,
+            "generator optimal: cube candidates to choose from",
+        ),
+        key(
+            "floor_clearance_mm",
+            number(0.0, maximum=500.0),
+            50.0,
+            "arm kept this far above the table",
+        ),
+        key(
+            "joint_margin_deg",
+            number(0.0, maximum=30.0),
+            5.0,
+            "poses kept this far inside the joint limits",
+        ),
         key(
             "min_joint_change_deg",
-            number(0.0),
+            number(0.0, maximum=30.0),
             2.0,
             "every step changes every joint by at least this",
         ),
     ],
     "motion": [
-        key("velocity_deg_s", per_joint(0.0), 30.0, "profile velocity of the slowest joint"),
-        key("acceleration_deg_s2", per_joint(0.0), 60.0, "profile acceleration"),
-        key("settle_s", number(0.0), 0.5, "wait after target reached"),
-        key("settle_counts", integer(0), 2, "encoders must be steady within this many counts"),
+        key("velocity_deg_s", per_joint(0.0, 180.0), 30.0, "profile velocity of the slowest joint"),
+        key("acceleration_deg_s2", per_joint(0.0, 720.0), 60.0, "profile acceleration"),
+        key("settle_s", number(0.0, maximum=60.0), 0.5, "wait after target reached"),
+        key(
+            "settle_counts", integer(0, 1000), 2, "encoders must be steady within this many counts"
+        ),
         key(
             "move_timeout_s",
-            number(0.0, exclusive=True),
+            number(0.0, exclusive=True, maximum=600.0),
             60.0,
             "a move not reached by then is a fault",
         ),
@@ -305,21 +352,23 @@ SCHEMA: dict[str, list[Key]] = {
         ),
     ],
     "sampling": [
-        key("frames", integer(1), 20, "tracker frames averaged per pose"),
-        key("min_frames", integer(1), 10, "fewer good frames than this: the pose is retried"),
+        key("frames", integer(1, 10_000), 20, "tracker frames averaged per pose"),
+        key(
+            "min_frames", integer(1, 10_000), 10, "fewer good frames than this: the pose is retried"
+        ),
         key(
             "outlier_sigma",
-            number(0.0, exclusive=True),
+            number(0.0, exclusive=True, maximum=100.0),
             6.0,
             "frames beyond this many std from the median are dropped",
         ),
         key(
             "max_std_mm",
-            number(0.0, exclusive=True),
+            number(0.0, exclusive=True, maximum=10.0),
             0.05,
             "a pose whose spread is larger is retried",
         ),
-        key("retries", integer(0), 2, "re-measurements before a pose is skipped"),
+        key("retries", integer(0, 20), 2, "re-measurements before a pose is skipped"),
     ],
     "calibration": [
         key("method", choice("lm", "standard", "influence"), "lm", "identification method"),
@@ -336,15 +385,18 @@ SCHEMA: dict[str, list[Key]] = {
             "apply writes into the arm; dry-run shows the diff",
         ),
         key(
-            "min_improvement", number(0.0), 0.5, "held-out |dP| must fall by at least this fraction"
+            "min_improvement",
+            number(0.0, maximum=1.0),
+            0.5,
+            "held-out |dP| must fall by at least this fraction",
         ),
     ],
     "verification": [
         key(
             "enabled", boolean(), True, "measure fresh Cartesian targets with the new and old model"
         ),
-        key("count", integer(1), 20, "verification targets"),
-        key("seed", integer(0), 1000, "seed of the verification targets"),
+        key("count", integer(1, 1000), 20, "verification targets"),
+        key("seed", integer(0, _MAX_SEED), 1000, "seed of the verification targets"),
     ],
     "output": [
         key("directory", text(), "out/campaigns", "where campaign directories are created"),
@@ -428,13 +480,19 @@ def check_bus(bus: dict[str, Any], where: str) -> None:
 
 
 def read_yaml(path: Path) -> Any:
-    """A YAML file's document; unreadable or invalid files are an InputError naming them."""
+    """A YAML file's document (bounded: ``load_yaml``); unreadable, oversized or invalid files
+    are an InputError naming them."""
     try:
-        return yaml.safe_load(path.read_text(encoding="utf-8"))
+        size = path.stat().st_size
+        if size > MAX_DOCUMENT_BYTES:  # refused before it is read into memory
+            raise InputError(
+                f"{path}: {size} bytes; a YAML document katanad reads is at most "
+                f"{MAX_DOCUMENT_BYTES} bytes"
+            )
+        data = path.read_bytes()
     except OSError as exc:
         raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: not valid YAML: {exc}") from None
+    return load_yaml(data, str(path))
 
 
 def reference_table(schema: Schema) -> str:
@@ -459,6 +517,11 @@ def _cross_checks(plan: Plan, where: str) -> None:
     if poses["generator"] == "list" and not poses["file"]:
         raise InputError(
             f"{where}: poses.file: expected a CSV path when poses.generator is list, got null"
+        )
+    if poses["generator"] == "optimal" and poses["candidates"] < 2 * poses["count"]:
+        raise InputError(
+            f"{where}: poses.candidates: expected at least twice poses.count "
+            f"({2 * poses['count']}) when poses.generator is optimal, got {poses['candidates']}"
         )
     if sampling["min_frames"] > sampling["frames"]:
         raise InputError(

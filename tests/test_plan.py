@@ -42,14 +42,14 @@ def test_key_reference_is_up_to_date() -> None:
 @pytest.mark.parametrize(
     ("doc", "message"),
     [
-        ({"poses": {"count": "abc"}}, 'poses.count: expected an integer >= 20, got "abc"'),
-        ({"poses": {"count": 5}}, "poses.count: expected an integer >= 20, got 5"),
+        ({"poses": {"count": "abc"}}, 'poses.count: expected an integer in [20, 1000], got "abc"'),
+        ({"poses": {"count": 5}}, "poses.count: expected an integer in [20, 1000], got 5"),
         ({"poses": {"cout": 118}}, "poses.cout: unknown key"),
         ({"posse": {}}, "posse: unknown key"),
         ({"bus": {"kind": "ethercat"}}, 'bus.kind: expected one of emulator, can, got "ethercat"'),
         (
             {"motion": {"velocity_deg_s": [10, 10, 10]}},
-            "motion.velocity_deg_s: expected a number > 0 or a list of 5",
+            "motion.velocity_deg_s: expected a number in (0, 180] or a list of 5",
         ),
         (
             {"tracker": {"markers_mm": [[0, 0, 0], [1, 0, 0]]}},
@@ -104,7 +104,7 @@ def test_poses_command_refuses_a_bad_plan(tmp_path: Path) -> None:
     bad.write_text(yaml.safe_dump({"poses": {"count": "abc"}}), encoding="utf-8")
     done = run_katanad("poses", str(bad), timeout=60)
     assert done.returncode == 2
-    assert 'poses.count: expected an integer >= 20, got "abc"' in done.stderr
+    assert 'poses.count: expected an integer in [20, 1000], got "abc"' in done.stderr
     assert "Traceback" not in done.stderr
 
 

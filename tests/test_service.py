@@ -158,7 +158,7 @@ def test_start_refuses_bad_plans_with_the_cli_texts(
     reply = ask(session, "control/start", yaml.safe_dump(bad))
     jsonschema.validate(reply, schema("katanad.ControlReply"))
     assert reply == {"ok": False, "error": str(cli_error.value), "exit_code": 2}
-    assert "poses.count: expected an integer >= 20, got 3" in reply["error"]
+    assert "poses.count: expected an integer in [20, 1000], got 3" in reply["error"]
 
     reply = ask(session, "control/start", "poses: [unclosed")
     assert not reply["ok"] and reply["error"].startswith("plan: not valid YAML")
@@ -248,7 +248,7 @@ def test_cli_daemon_refuses_a_bad_plan_like_the_cli(service: Service, workdir: P
     ]
     assert [r.returncode for r in runs] == [2, 2]
     assert runs[0].stderr == runs[1].stderr
-    assert "poses.count: expected an integer >= 20, got 3" in runs[0].stderr
+    assert "poses.count: expected an integer in [20, 1000], got 3" in runs[0].stderr
 
 
 def test_second_start_refused_then_abort_holds_the_arm(
@@ -256,7 +256,8 @@ def test_second_start_refused_then_abort_holds_the_arm(
 ) -> None:
     inbox = Inbox(session)
     try:
-        reply = ask(session, "control/start", plan_text(settle_s=0.15))
+        # 30 poses at 0.5 s each: the abort CLI starts well before the campaign could end.
+        reply = ask(session, "control/start", plan_text(settle_s=0.5))
         jsonschema.validate(reply, schema("katanad.ControlReply"))
         assert reply["ok"], reply
         campaign_id = reply["campaign_id"]
@@ -396,7 +397,7 @@ def test_shipped_configs_validate() -> None:
     [
         (
             {"service": {"joint_state_hz": 0}},
-            "cfg: service.joint_state_hz: expected a number > 0, got 0",
+            "cfg: service.joint_state_hz: expected a number in (0, 1000], got 0",
         ),
         ({"control": {"enable": True}}, "cfg: control.enable: unknown key (known: enabled)"),
         ({"poses": {}}, "cfg: poses: unknown key"),
@@ -424,7 +425,7 @@ def test_serve_with_a_bad_config_exits_2(tmp_path: Path) -> None:
     )
     assert run.returncode == 2
     assert run.stderr.strip() == (
-        f'katanad serve: {config}: service.tracker_pose_hz: expected a number >= 0, got "fast"'
+        f'katanad serve: {config}: service.tracker_pose_hz: expected a number in [0, 1000], got "fast"'
     )
 
 

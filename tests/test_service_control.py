@@ -298,6 +298,28 @@ def test_two_robots_answer_one_wildcard_status_query_on_two_keys(
     assert second.proc.returncode == 0, second.log_text()
 
 
+def test_hostile_plans_sent_to_start_are_refused_small_and_fast(
+    service: Service, session: zenoh.Session
+) -> None:
+    # Issue 16: a 375-byte alias bomb once grew the service to 1.28 GB and a 351 MB reply.
+    bomb = "robot: katana-svc\nposes:\n  file: &a0 [x, x, x, x, x, x, x, x, x]\n" + "".join(
+        f"  f{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 9)}]\n" for i in range(1, 9)
+    )
+    oversized = "robot: katana-svc\n# " + "x" * (2 << 20) + "\n"
+    for text, message in (
+        (bomb, "aliases (*name) are not accepted"),
+        (oversized, "bytes; at most"),
+        ("robot: katana-svc\nmotion: {settle_s: .nan}\n", "motion.settle_s: expected"),
+    ):
+        started = time.monotonic()
+        reply = ask_exact(session, "control/start", text)
+        assert time.monotonic() - started < 10
+        jsonschema.validate(reply, CONTROL_REPLY)
+        assert reply["ok"] is False and reply["exit_code"] == 2, reply
+        assert message in reply["error"] and len(reply["error"]) < 1000
+    assert ask(session, "status")["campaign"]["running"] is False
+
+
 # -- confinement to the data directory -----------------------------------------------------------
 
 

@@ -56,7 +56,7 @@ from katanad.errors import InputError, KatanadError
 from katanad.interchange.params import read_parameters, write_parameters
 from katanad.kinematics.forward import euler_zxz
 from katanad.kinematics.model import FloatArray, parameters_from_mapping, parameters_to_mapping
-from katanad.plan import Plan, validate
+from katanad.plan import Plan, read_yaml, validate
 from katanad.recording.reader import Recording, measurements_from_recording, read_recording
 from katanad.recording.writer import CampaignRecorder
 from katanad.telemetry import CampaignTelemetry
@@ -148,8 +148,10 @@ class Campaign:
         stored = directory / "plan.yaml"
         if not stored.is_file():
             raise InputError(f"{directory}: not a campaign directory (no plan.yaml)")
-        plan = validate(yaml.safe_load(stored.read_text(encoding="utf-8")), str(stored))
-        return cls(plan, directory, **kwargs)
+        doc = read_yaml(stored)
+        if doc is None:  # never the default plan: that would start a campaign nobody planned
+            raise InputError(f"{stored}: empty; a campaign directory keeps the plan it ran")
+        return cls(validate(doc, str(stored)), directory, **kwargs)
 
     def run(self, hardware: Hardware | None = None) -> Outcome:
         if self.finished:  # never reconnect, move, re-calibrate or rewrite a finished campaign

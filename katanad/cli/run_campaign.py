@@ -20,7 +20,7 @@ import yaml
 from katanad.campaign.runner import Campaign
 from katanad.cli.watch import progress_line
 from katanad.errors import EXIT_FAULT, EXIT_OK, InputError
-from katanad.plan import load_plan
+from katanad.plan import load_plan, read_yaml
 from katanad.service.client import ServiceClient, follow_campaign
 from katanad.telemetry import CampaignTelemetry, open_session
 
@@ -157,7 +157,7 @@ def _run_on_service(args: argparse.Namespace) -> int:
             "--out and --resume are not for --daemon: the service keeps campaigns under its data directory"
         )
     plan = load_plan(args.plan)
-    doc = yaml.safe_load(args.plan.read_text(encoding="utf-8")) or {}
+    doc = read_yaml(args.plan) or {}
     if plan["poses"]["file"]:  # resolved against the plan's folder, as load_plan does
         doc["poses"]["file"] = plan["poses"]["file"]
     robot = args.robot or plan.robot

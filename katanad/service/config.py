@@ -60,19 +60,19 @@ SCHEMA: dict[str, list[Key]] = {
         ),
         key(
             "joint_state_hz",
-            number(0.0, exclusive=True),
+            number(0.0, exclusive=True, maximum=1000.0),
             10.0,
             "rate of katana/<robot>/state/joints while no campaign runs",
         ),
         key(
             "tracker_pose_hz",
-            number(0.0),
+            number(0.0, maximum=1000.0),
             10.0,
             "rate of katana/<robot>/tracker/pose while no campaign runs; 0 = off",
         ),
         key(
             "shutdown_grace_s",
-            number(0.0),
+            number(0.0, maximum=60.0),
             1.5,
             "SIGTERM during a campaign: the campaign halts the arm at once; wait this long for it "
             "to close its recording, then quick-stop from the service regardless",

@@ -37,7 +37,6 @@ from typing import Any
 
 import can
 import numpy as np
-import yaml
 import zenoh
 
 from drivers.katana.arm import JointState, KatanaArm
@@ -50,6 +49,7 @@ from katanad.campaign.lock import RobotLock
 from katanad.campaign.poses import plan_poses
 from katanad.campaign.runner import Campaign, Outcome, prepare_directory
 from katanad.errors import FaultError, InputError, KatanadError
+from katanad.interchange.yaml_input import MAX_DOCUMENT_BYTES, load_yaml
 from katanad.plan import Plan, validate
 from katanad.service.config import ServiceConfig
 from katanad.service.notify import Notifier
@@ -180,8 +180,11 @@ def _payload_text(query: zenoh.Query) -> str:
     """The query's payload as text ('' for none)."""
     if query.payload is None:
         return ""
+    data = query.payload.to_bytes()
+    if len(data) > MAX_DOCUMENT_BYTES:  # refused before it is decoded, parsed or echoed
+        raise InputError(f"request: {len(data)} bytes; at most {MAX_DOCUMENT_BYTES} are read")
     try:
-        return query.payload.to_bytes().decode("utf-8")
+        return data.decode("utf-8")
     except UnicodeDecodeError:
         raise InputError("request: the payload is not UTF-8 text") from None
 
@@ -539,11 +542,7 @@ class Service:
                 "plan: none given; control/start takes a plan YAML naming this service's robot "
                 f"(robot: {self.robot})"
             )
-        try:
-            doc = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise InputError(f"plan: not valid YAML: {exc}") from None
-        plan, notes = self.admit(doc)
+        plan, notes = self.admit(load_yaml(text, "plan"))
         directory = self._campaign_directory(plan)
         prepare_directory(directory)
         self._launch(plan, directory)
