@@ -12,6 +12,7 @@ Safety rules the code keeps:
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
@@ -44,11 +45,14 @@ from drivers.katana.errors import (
     BusError,
     EmergencyError,
     FollowingError,
+    Holds,
     LimitError,
     MoveTimeoutError,
     NodeLostError,
     NotHomedError,
     ParameterWriteError,
+    WriteOutcome,
+    nodes_text,
 )
 from katanad.errors import InputError
 from katanad.kinematics.model import JOINT_LIMITS, N_JOINTS, FloatArray
@@ -58,7 +62,14 @@ PRODUCT_CODE = 450
 _NMT_RESET_COMMUNICATION = 0x82
 _BOOT_UP = 0
 _OPERATIONAL = 5
-_SDO_ERRORS = (SdoAbortedError, SdoCommunicationError, can.CanError)
+# OSError: a socketcand bus whose TCP link dies raises BrokenPipeError from send().
+_SDO_ERRORS = (SdoAbortedError, SdoCommunicationError, can.CanError, OSError)
+# python-can's socketcand client logs a traceback (ERROR) when its socket dies, canopen every SDO
+# retry (WARNING). With no logging configured, Python's last-resort handler would print them on
+# the user's terminal; the driver reports those faults itself, as typed errors. An application
+# that configures logging still gets them: a NullHandler does not stop propagation.
+for _library in ("can", "canopen"):
+    logging.getLogger(_library).addHandler(logging.NullHandler())
 
 
 @dataclass(frozen=True)
@@ -100,6 +111,15 @@ class JointState:
         return bool(np.all(self.status & Status.TARGET_REACHED))
 
 
+#: One node's stored model: its five 0x2100 values, stamp (0x2101) and calibration id (0x2102).
+_NodeModel = tuple[tuple[float, ...], int, int]
+
+
+#: The stamp a node holds while its link record is being written (UNSIGNED32 max, the year 2106:
+#: never a real one). Written first and replaced last, so a node cut off half-way says so.
+WRITING_STAMP = 0xFFFFFFFF
+
+
 @dataclass(frozen=True)
 class StoredModel:
     """The kinematic model the arm holds: 23 parameters plus each node's calibration stamp/id."""
@@ -107,6 +127,22 @@ class StoredModel:
     params: FloatArray
     stamps: dict[int, int]
     calibration_ids: dict[int, int]
+
+    def mixed(self) -> str | None:
+        """None if all six nodes hold one set (one stamp, one calibration id); else what each
+        holds. Every write gives all nodes the same stamp and id, so a difference means a write
+        that did not complete."""
+        groups: dict[tuple[int, int], list[int]] = {}
+        for node, stamp in self.stamps.items():
+            groups.setdefault((stamp, self.calibration_ids[node]), []).append(node)
+        if len(groups) == 1 and WRITING_STAMP not in self.stamps.values():
+            return None
+        return ", ".join(
+            f"{nodes_text(nodes)} stopped part-way through a write"
+            if stamp == WRITING_STAMP
+            else f"{nodes_text(nodes)} calibration id {cal} (stamp {stamp})"
+            for (stamp, cal), nodes in groups.items()
+        )
 
 
 @dataclass
@@ -151,6 +187,8 @@ class KatanaArm:
             raise BootError(
                 None, f"cannot open {bus.interface} channel {bus.channel}: {exc}"
             ) from exc
+        assert self._network.notifier is not None  # connect() made it
+        self._network.notifier.add_listener(_LinkWatch())
         try:
             self._boot()
             self.model = self.read_model()
@@ -171,7 +209,10 @@ class KatanaArm:
         if self._closed:
             return
         self._closed = True
-        self._network.disconnect()
+        # The threads are stopped and the bus shut down before canopen re-raises what ended its
+        # notifier (a link that died): that was reported when it happened.
+        with suppress(can.CanError, OSError):
+            self._network.disconnect()
 
     def _boot(self) -> None:
         """NMT reset-communication, wait for every boot-up, configure, enable, go operational."""
@@ -520,7 +561,7 @@ class KatanaArm:
 
     # -- the stored model (0x2100-0x2102) ----------------------------------------------------
 
-    def _read_node_model(self, node_id: int) -> tuple[tuple[float, ...], int, int]:
+    def _read_node_model(self, node_id: int) -> _NodeModel:
         sdo = self._nodes[node_id].sdo
         with self._sdo_fault(node_id, "reading link parameters"):
             record = tuple(float(sdo[od.LINK_PARAMETERS][s].raw) for s in range(1, 6))
@@ -536,69 +577,173 @@ class KatanaArm:
         )
 
     def _write_node_model(
-        self, node_id: int, record: tuple[float, ...], stamp: int, cal: int
+        self,
+        node_id: int,
+        record: tuple[float, ...],
+        stamp: int,
+        cal: int,
+        current: _NodeModel | None = None,
     ) -> None:
-        """Download one node's record, stamp and id, and verify them by reading back."""
+        """Download one node's record, stamp and id, and verify them by reading back. With
+        ``current`` (what the node holds), only what differs is sent. While the record is
+        incomplete the stamp reads ``WRITING_STAMP``."""
         sdo = self._nodes[node_id].sdo
+        changed = [
+            (sub, value)
+            for sub, value in enumerate(record, start=1)
+            if current is None or current[0][sub - 1] != value
+        ]
         with self._sdo_fault(node_id, "writing link parameters"):
-            for sub, value in enumerate(record, start=1):
+            if changed:
+                sdo[od.CALIBRATION_STAMP].raw = WRITING_STAMP
+            for sub, value in changed:
                 sdo[od.LINK_PARAMETERS][sub].raw = value
-            sdo[od.CALIBRATION_STAMP].raw = stamp
-            sdo[od.CALIBRATION_ID].raw = cal
+            if current is None or current[2] != cal:
+                sdo[od.CALIBRATION_ID].raw = cal
+            if changed or current is None or current[1] != stamp:
+                sdo[od.CALIBRATION_STAMP].raw = stamp
         if self._read_node_model(node_id) != (record, stamp, cal):
-            raise ParameterWriteError(node_id, "read-back differs from what was written")
+            raise BusError(node_id, "read-back differs from what was written")
 
     def _store(self, node_id: int) -> None:
         with self._sdo_fault(node_id, "store (0x1010)"):
             self._nodes[node_id].sdo[od.STORE_PARAMETERS][1].raw = od.SAVE_SIGNATURE
 
     def write_model(
-        self, params: FloatArray, calibration_id: int, stamp: int | None = None
+        self,
+        params: FloatArray,
+        calibration_id: int,
+        stamp: int | None = None,
+        should_stop: Callable[[], bool] | None = None,
     ) -> StoredModel:
         """Write, verify and store the 23 parameters in all six nodes: all or nothing.
 
-        If any node fails (write, read-back or store), every node touched gets its previous
-        values back (and is stored again if it had been), then ParameterWriteError is raised.
-        Values are stored as REAL32; the returned model is what the arm now holds.
+        If anything goes wrong before the last node is stored (a node refuses, the bus fails,
+        ``should_stop()`` turns true between two nodes, Ctrl-C, a bug), every node changed gets
+        its previous values back (stored again if it had been) and ParameterWriteError says what
+        the arm holds then, node by node. Values are stored as REAL32; the returned model is what
+        the arm now holds.
         """
         records = link_records(np.asarray(params, dtype=float))
         stamp = int(time.time()) if stamp is None else stamp
-        before = {n: self._read_node_model(n) for n in ALL_NODES}
-        touched: list[int] = []
-        stored: list[int] = []
+        if stamp == WRITING_STAMP:
+            raise ValueError(f"stamp 0x{WRITING_STAMP:X} is reserved: it marks a write under way")
+        target = {n: (records[n], stamp, calibration_id) for n in ALL_NODES}
+        in_use = dict.fromkeys(ALL_NODES, Holds.OLD)
+        stored = dict.fromkeys(ALL_NODES, Holds.OLD)
+        before: dict[int, _NodeModel] = {}
         try:
             for node_id in ALL_NODES:
-                touched.append(node_id)
-                self._write_node_model(node_id, records[node_id], stamp, calibration_id)
+                before[node_id] = self._read_node_model(node_id)
             for node_id in ALL_NODES:
-                self._store(node_id)
-                stored.append(node_id)
-        except BusError as exc:
-            restored = self._restore(before, touched, stored)
-            outcome = "previous parameters restored" if restored else "RESTORE FAILED"
-            raise ParameterWriteError(exc.node, f"{exc.detail}; {outcome}") from exc
-        except BaseException:  # Ctrl-C or a crash half-way: never leave a mixed set behind
-            self._restore(before, touched, stored)
-            raise
-        self.model = self.read_model()
+                _stop_if(should_stop)
+                in_use[node_id] = Holds.UNKNOWN
+                self._write_node_model(node_id, *target[node_id], current=before[node_id])
+                in_use[node_id] = Holds.NEW
+            for node_id in ALL_NODES:
+                _stop_if(should_stop)
+                self._store_tracked(node_id, stored, Holds.NEW)
+        except BaseException as exc:  # whatever it was, never leave a mixed set behind
+            outcome = self._restore(before, target, in_use, stored, _lost_link(exc))
+            if not isinstance(exc, Exception | KeyboardInterrupt):  # SystemExit and the like
+                raise
+            if isinstance(exc, BusError):
+                node, detail = exc.node, exc.detail
+            elif isinstance(exc, _Stopped | KeyboardInterrupt):
+                node, detail = None, "interrupted"
+            else:
+                node, detail = None, f"failed: {exc!r}"
+            raise ParameterWriteError(node, detail, outcome) from exc
+        # Every node was read back equal to its target: no need to ask the bus again.
+        self.model = StoredModel(
+            params_from_records(records),
+            dict.fromkeys(ALL_NODES, stamp),
+            dict.fromkeys(ALL_NODES, calibration_id),
+        )
         return self.model
+
+    def _store_tracked(self, node_id: int, stored: dict[int, Holds], result: Holds) -> None:
+        """Store the node; ``stored[node_id]`` becomes ``result`` once it confirms, stays as it
+        was if it refuses (an SDO abort: nothing stored), and is unknown if the bus fails before
+        its answer (the store may or may not have happened)."""
+        was, stored[node_id] = stored[node_id], Holds.UNKNOWN
+        try:
+            self._store(node_id)
+        except BusError as exc:
+            if isinstance(exc.__cause__, SdoAbortedError):
+                stored[node_id] = was
+            raise
+        stored[node_id] = result
 
     def _restore(
         self,
-        before: Mapping[int, tuple[tuple[float, ...], int, int]],
-        touched: list[int],
-        stored: list[int],
-    ) -> bool:
-        """Put ``before`` back into the touched nodes; True if every one verified. A node that
-        still holds its old values (it refused the write) is left alone."""
-        ok = True
-        for node_id in touched:
+        before: Mapping[int, _NodeModel],
+        target: Mapping[int, _NodeModel],
+        in_use: dict[int, Holds],
+        stored: dict[int, Holds],
+        lost: bool,
+    ) -> WriteOutcome:
+        """Put ``before`` back into every node the write changed (or may have), store it again
+        where a store was tried, and account for each node as it goes: ``in_use``/``stored`` end
+        as what is known of the node afterwards. Stops at the first sign that the bus itself is
+        gone (every further node would only cost its timeouts)."""
+        rolled_back = []
+        for node_id in ALL_NODES:
+            if in_use[node_id] is Holds.OLD and stored[node_id] is Holds.OLD:
+                continue  # not touched
             try:
-                if node_id not in stored and self._read_node_model(node_id) == before[node_id]:
-                    continue
-                self._write_node_model(node_id, *before[node_id])
-                if node_id in stored:
-                    self._store(node_id)
-            except BusError:
-                ok = False
-        return ok
+                current = self._read_node_model(node_id)
+                lost = False
+                if current != before[node_id]:  # else it refused, or was never reached
+                    in_use[node_id] = Holds.UNKNOWN
+                    self._write_node_model(node_id, *before[node_id], current=current)
+                    rolled_back.append(node_id)
+                in_use[node_id] = Holds.OLD
+                if stored[node_id] is not Holds.OLD:
+                    self._store_tracked(node_id, stored, Holds.OLD)
+            except BusError as exc:
+                lost = _lost_link(exc)
+                if lost:
+                    break
+                # The node refused its rollback but the bus works: ask it what it holds now.
+                in_use[node_id] = self._holds(node_id, before[node_id], target[node_id])
+        return WriteOutcome(dict(in_use), dict(stored), lost, tuple(rolled_back))
+
+    def _holds(self, node_id: int, old: _NodeModel, new: _NodeModel) -> Holds:
+        try:
+            current = self._read_node_model(node_id)
+        except BusError:
+            return Holds.UNKNOWN
+        return Holds.OLD if current == old else Holds.NEW if current == new else Holds.UNKNOWN
+
+
+class _Stopped(Exception):  # noqa: N818 - a request, not an error
+    """``should_stop()`` asked a model write to stop."""
+
+
+def _stop_if(should_stop: Callable[[], bool] | None) -> None:
+    if should_stop is not None and should_stop():
+        raise _Stopped
+
+
+def _lost_link(exc: BaseException) -> bool:
+    """Whether ``exc`` comes from the link to the bus failing (a socket error, python-can's
+    CanError), not from a node refusing or not answering."""
+    seen: BaseException | None = exc
+    while seen is not None:
+        if isinstance(seen, OSError | can.CanError):
+            return True
+        seen = seen.__cause__  # raise ... from: the driver's own wrapping, never a bystander
+    return False
+
+
+class _LinkWatch(can.Listener):
+    """Takes python-can's notifier errors (a socketcand link that died), so the notifier thread
+    does not end with a traceback on the terminal. The error stays recorded in the notifier:
+    canopen raises it from the next send, which the driver turns into a BusError."""
+
+    def on_message_received(self, msg: can.Message) -> None:
+        pass
+
+    def on_error(self, exc: Exception) -> None:
+        pass

@@ -78,6 +78,10 @@ def _slot_indices() -> dict[int, tuple[int | None, ...]]:
 SLOT_INDICES: Mapping[int, tuple[int | None, ...]] = _slot_indices()
 
 
+#: The largest magnitude a node's REAL32 (IEEE 754 single) holds; beyond it lies infinity.
+REAL32_MAX = float(np.finfo(np.float32).max)
+
+
 def as_stored(params: FloatArray) -> FloatArray:
     """The parameter vector as the nodes hold it (REAL32), so read-back compares exactly."""
     stored: FloatArray = np.asarray(params, dtype=np.float32).astype(float)
@@ -85,10 +89,21 @@ def as_stored(params: FloatArray) -> FloatArray:
 
 
 def link_records(params: FloatArray) -> dict[int, tuple[float, ...]]:
-    """Per node, the five 0x2100 values of ``params``; slots without a parameter hold 0."""
-    p = as_stored(np.asarray(params, dtype=float))
+    """Per node, the five 0x2100 values of ``params``; slots without a parameter hold 0.
+
+    A value a REAL32 cannot hold (non-finite, or beyond ``REAL32_MAX``, which would arrive as
+    infinity) is refused here, the last step before the bus, whoever the caller is.
+    """
+    p = np.asarray(params, dtype=float)
     if p.shape != (N_PARAMETERS,):
         raise ValueError(f"a parameter vector has {N_PARAMETERS} entries, got shape {p.shape}")
+    unfit = ~(np.abs(p) <= REAL32_MAX)  # NaN included
+    if np.any(unfit):
+        i = int(np.argmax(unfit))
+        raise ValueError(
+            f"parameter {i} = {p[i]!r} does not fit a REAL32 (|x| <= {REAL32_MAX:.3e})"
+        )
+    p = as_stored(p)
     return {
         node: tuple(0.0 if i is None else float(p[i]) for i in slots)
         for node, slots in SLOT_INDICES.items()

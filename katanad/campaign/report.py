@@ -39,6 +39,10 @@ def write_report(
         "skipped": outcome.skipped,
         "write_back": plan["write_back"]["mode"],
         "written": outcome.written,
+        "write_failure": (
+            None if outcome.write_failure is None else outcome.write_failure.to_json()
+        ),
+        "write_back_message": outcome.message,
         "parameters_before": parameters_to_mapping(before),
     }
     if outcome.verification is not None:
@@ -50,7 +54,7 @@ def write_report(
         "",
         f"Robot `{plan.robot}`, {outcome.poses_measured} of {outcome.poses_planned} poses measured"
         + (f", skipped: {outcome.skipped}" if outcome.skipped else "")
-        + f". Write-back: {plan['write_back']['mode']}, {'written' if outcome.written else 'not written'}.",
+        + f". Write-back: {plan['write_back']['mode']}, {_write_back_text(outcome)}.",
         "",
         "```",
         calibration_report([result]),
@@ -71,6 +75,22 @@ def write_report(
     lines += ["", "Plots: `influence.png`, `errors.png`."]
     (directory / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     _plots(directory, data, split, before, result.vector)
+
+
+def _write_back_text(outcome: Outcome) -> str:
+    if outcome.written:
+        return "written"
+    failure = outcome.write_failure
+    if failure is None:
+        return f"not written ({outcome.message})" if outcome.message else "not written"
+    text = f"**FAILED**: {outcome.message}"
+    if not failure.unchanged:
+        text += (
+            ". The set the arm held before the campaign is in `params-before.yaml`; to put it "
+            "back, run in this directory: `katanad params restore params-before.yaml --plan "
+            "plan.yaml`"
+        )
+    return text
 
 
 def _plots(

@@ -27,7 +27,7 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from drivers.katana.arm import JointState, KatanaArm
-from drivers.katana.errors import BusError, FollowingError, ParameterWriteError
+from drivers.katana.errors import BusError, FollowingError, ParameterWriteError, WriteOutcome
 from drivers.tracker import (
     InsufficientFramesError,
     PoseSample,
@@ -45,7 +45,7 @@ from katanad.campaign.lock import RobotLock
 from katanad.campaign.poses import PosePlan, candidate_names, plan_poses
 from katanad.campaign.verify import Verification, verification_targets, verify
 from katanad.errors import InputError, KatanadError
-from katanad.interchange.params import write_parameters
+from katanad.interchange.params import check_writable, write_parameters
 from katanad.kinematics.forward import euler_zxz
 from katanad.kinematics.model import FloatArray, parameters_to_mapping
 from katanad.plan import Plan, validate
@@ -70,6 +70,7 @@ class Outcome:
     skipped: list[int] = field(default_factory=list)
     result: CalibrationResult | None = None
     written: bool = False
+    write_failure: WriteOutcome | None = None  # what the arm holds after a failed write-back
     verification: Verification | None = None
     message: str = ""
 
@@ -303,16 +304,29 @@ class Campaign:
         mode = self.plan["write_back"]["mode"]
         improvement = _improvement(result)
         if mode == "apply" and improvement >= self.plan["write_back"]["min_improvement"]:
-            try:
+            try:  # the same gate as `katanad params write`: nothing implausible reaches the arm
+                check_writable(result.parameters, "write-back of the calibrated parameters")
                 stored = hw.arm.write_model(
                     result.parameters, zlib.crc32(self.campaign_id.encode())
                 )
+            except InputError as exc:
+                outcome.message = str(exc)
+                self._event(rec, "not-written", outcome.message)
             except ParameterWriteError as exc:
-                # All or nothing: the driver has put the previous set back in every node.
-                kept = hw.arm.read_model()
-                rec.write("/arm/parameters", _parameters_message("read", kept.params, kept))
+                # The driver has rolled back what it could; its error says what is left where.
+                outcome.write_failure = exc.outcome
                 outcome.message = f"write-back failed: {exc}"
                 self._event(rec, "write-failed", outcome.message)
+                try:
+                    kept = hw.arm.read_model()
+                except BusError:
+                    # The bus is gone: no read-back, no verification. Report what is known, then
+                    # end as the bus fault it is (resumable: a resumed campaign writes back again).
+                    from katanad.campaign.report import write_report
+
+                    write_report(self.directory, self.plan, outcome, data, labels, before)
+                    raise exc from None
+                rec.write("/arm/parameters", _parameters_message("read", kept.params, kept))
             else:
                 rec.write("/arm/parameters", _parameters_message("write", stored.params, stored))
                 model = stored.params
@@ -361,13 +375,14 @@ class Campaign:
     def _read_model(self, arm: KatanaArm, rec: CampaignRecorder) -> FloatArray:
         stored = arm.read_model()
         rec.write("/arm/parameters", _parameters_message("read", stored.params, stored))
-        ids = set(stored.calibration_ids.values())
-        if len(ids) > 1:  # a write-back cut short between the nodes' stores
+        mixed = stored.mixed()
+        if mixed:  # a write cut short (this campaign's, if resumed, or another one's)
             self._event(
                 rec,
                 "mixed-model",
-                f"the arm's nodes hold different calibration ids {sorted(ids)}: a mixed parameter "
-                "set; calibrating against it anyway, restore a known set with katanad params restore",
+                f"the arm holds a mixed parameter set ({mixed}); calibrating against it anyway; "
+                "katanad params restore puts a known set back (params-before.yaml is the set "
+                "the arm held when this campaign began)",
             )
         backup = self.directory / "params-before.yaml"
         if not backup.exists():

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import select
 import sys
 from collections.abc import Callable, Sequence
 from types import ModuleType
@@ -48,20 +49,42 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KatanadError as exc:
         print(f"katanad {args.command}: {exc}", file=sys.stderr)
         return exc.exit_code
-    except BrokenPipeError:  # output piped into `head` and closed early: not an error
-        sys.stderr.close()
+    except BrokenPipeError as exc:
+        if not _stdout_closed():  # a socket (a bus, a tracker), not the terminal's pipe
+            return _internal_error(args.command, exc)
+        # Output piped into `head` and closed early: not an error. Point stdout at /dev/null so
+        # the interpreter's last flush at exit does not fail on the pipe again.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
         return 0
     except KeyboardInterrupt:
         print(f"katanad {args.command}: interrupted", file=sys.stderr)
         return EXIT_FAULT
     except Exception as exc:  # a bug: one line for the operator, the traceback on request
-        if os.environ.get("KATANAD_DEBUG"):
-            raise
-        print(
-            f"katanad {args.command}: internal error: {exc!r} (KATANAD_DEBUG=1 shows the traceback)",
-            file=sys.stderr,
-        )
-        return EXIT_FAULT
+        return _internal_error(args.command, exc)
+
+
+def _internal_error(command: str, exc: Exception) -> int:
+    if os.environ.get("KATANAD_DEBUG"):
+        raise exc
+    print(
+        f"katanad {command}: internal error: {exc!r} (KATANAD_DEBUG=1 shows the traceback)",
+        file=sys.stderr,
+    )
+    return EXIT_FAULT
+
+
+def _stdout_closed() -> bool:
+    """Whether the reader at the other end of stdout has gone. Only that BrokenPipeError means
+    "piped into head": the write end of a pipe whose reader closed polls as POLLERR."""
+    try:
+        fd = sys.stdout.fileno()
+    except (OSError, ValueError):  # replaced or closed stdout: no pipe of ours
+        return False
+    poller = select.poll()
+    poller.register(fd, select.POLLOUT)
+    return any(events & select.POLLERR for _, events in poller.poll(0))
 
 
 if __name__ == "__main__":

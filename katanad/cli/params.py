@@ -3,21 +3,37 @@
 The bus is the one a plan names (``--plan``); ``write`` and ``restore`` use the driver's
 all-or-nothing write (read back, store, roll back on any failure). ``restore`` is ``write`` of a
 backup, e.g. the ``params-before.yaml`` every campaign leaves in its directory.
+
+Before anything is written the file must pass ``check_writable`` (REAL32 range, plausibility
+band), and the set the arm holds is saved next to the file (``FILE.before-<time>.yaml``), so
+whatever happens, the message names the exact ``katanad params restore`` command that puts it
+back. SIGINT and SIGTERM stop the write between two nodes and roll it back; a write that does not
+complete exits 1 and says whether the arm holds the old, the new or a mixed set. ``read`` of an
+arm whose nodes hold different sets warns and exits 1.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
+import shlex
+import signal
+import sys
+import time
 import zlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from types import FrameType
 
-from drivers.katana.arm import KatanaArm
+from drivers.katana.arm import KatanaArm, StoredModel
+from drivers.katana.errors import ParameterWriteError
 from katanad.campaign.hardware import arm_settings, bus_config
 from katanad.campaign.lock import RobotLock
-from katanad.errors import InputError
-from katanad.interchange.params import read_parameters, write_parameters
+from katanad.errors import EXIT_FAULT, EXIT_OK, InputError
+from katanad.interchange.params import check_writable, read_parameters, write_parameters
 from katanad.kinematics.model import PARAMETER_NAMES
-from katanad.plan import load_plan
+from katanad.plan import Plan, load_plan
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -35,6 +51,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.set_defaults(handler=run)
 
 
+def restore_command(backup: Path, plan: Path) -> str:
+    """The command line that writes ``backup`` back into the arm of ``plan``."""
+    return f"katanad params restore {shlex.quote(str(backup))} --plan {shlex.quote(str(plan))}"
+
+
 def run(args: argparse.Namespace) -> int:
     plan = load_plan(args.plan)
     if plan["bus"]["kind"] != "can":
@@ -42,18 +63,101 @@ def run(args: argparse.Namespace) -> int:
             f"{args.plan}: bus.kind: expected can (an in-process emulator keeps nothing); "
             "run `katanad emulate` and point the plan at it over socketcand"
         )
-    params = None if args.action == "read" else read_parameters(args.file)
+    if args.action == "read":
+        return _read(args, plan)
+    return _write(args, plan)
+
+
+def _read(args: argparse.Namespace, plan: Plan) -> int:
     with RobotLock(plan.robot), KatanaArm(bus_config(plan), arm_settings(plan)) as arm:
-        if params is not None:
-            arm.write_model(params, zlib.crc32(args.file.read_bytes()))
-            print(f"{args.action}: {args.file} written, read back and stored in all six nodes")
-        model = arm.read_model()
+        model = arm.model  # read as the connection opened
+    _print_model(model)
+    mixed = model.mixed()
+    if args.out is not None:
+        source = {"read_from": plan.robot} | ({"mixed": mixed} if mixed else {})
+        write_parameters(args.out, model.params, source)
+        print(f"written to {args.out}")
+    if mixed:
+        print(
+            f"katanad params read: the arm holds a mixed parameter set: {mixed}; put a known set "
+            f"back with: {restore_command(Path('FILE'), args.plan)} (e.g. a campaign's "
+            "params-before.yaml)",
+            file=sys.stderr,
+        )
+        return EXIT_FAULT
+    return EXIT_OK
+
+
+def _write(args: argparse.Namespace, plan: Plan) -> int:
+    params = read_parameters(args.file)
+    check_writable(params, str(args.file))
+    command = f"katanad params {args.action}"
+    received: list[int] = []
+    with (
+        _signals_recorded(received),
+        RobotLock(plan.robot),
+        KatanaArm(bus_config(plan), arm_settings(plan)) as arm,
+    ):
+        backup = _save_backup(args.file, arm.model, plan.robot)
+        print(f"the arm's current set saved to {backup}", flush=True)
+        try:
+            model = arm.write_model(
+                params, zlib.crc32(args.file.read_bytes()), should_stop=lambda: bool(received)
+            )
+        except ParameterWriteError as exc:
+            why = f"{signal.Signals(received[0]).name}: " if received else ""
+            print(f"{command}: {why}{exc}", file=sys.stderr)
+            print(
+                f"{command}: to put back the set the arm held before: "
+                f"{restore_command(backup, args.plan)}",
+                file=sys.stderr,
+            )
+            return EXIT_FAULT
+    print(f"{args.action}: {args.file} written, read back and stored in all six nodes")
+    if received:
+        print(f"{command}: {signal.Signals(received[0]).name} came after the write completed")
+    _print_model(model)
+    return EXIT_OK
+
+
+@contextmanager
+def _signals_recorded(received: list[int]) -> Iterator[None]:
+    """While the arm is written, SIGINT and SIGTERM are only recorded: the write stops at its next
+    step and rolls back, and no further signal can cut the rollback short half-way."""
+
+    def record(signum: int, _frame: FrameType | None) -> None:
+        received.append(signum)
+
+    previous = {sig: signal.signal(sig, record) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _save_backup(file: Path, model: StoredModel, robot: str) -> Path:
+    """Save the set the arm holds as ``FILE.before-<time>[-N].yaml`` (never over an older one)."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    for n in itertools.count(1):
+        backup = file.with_name(f"{file.stem}.before-{stamp}{'' if n == 1 else f'-{n}'}.yaml")
+        if not backup.exists():
+            break
+    source = {"read_from": robot, "before_writing": str(file)}
+    mixed = model.mixed()
+    try:
+        write_parameters(backup, model.params, source | ({"mixed": mixed} if mixed else {}))
+    except InputError as exc:
+        raise InputError(
+            f"{exc}; the arm's current set is saved there before it is overwritten: nothing written"
+        ) from None
+    return backup
+
+
+def _print_model(model: StoredModel) -> None:
     for name, value in zip(PARAMETER_NAMES, model.params, strict=True):
         print(f"{name:<8}{value:>14.6f}")
     print(
-        f"calibration ids: {sorted(set(model.calibration_ids.values()))}, stamps: {sorted(set(model.stamps.values()))}"
+        f"calibration ids: {sorted(set(model.calibration_ids.values()))}, "
+        f"stamps: {sorted(set(model.stamps.values()))}"
     )
-    if args.action == "read" and args.out is not None:
-        write_parameters(args.out, model.params, {"read_from": plan.robot})
-        print(f"written to {args.out}")
-    return 0

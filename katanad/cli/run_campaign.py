@@ -17,7 +17,8 @@ from typing import Any
 
 import yaml
 
-from katanad.campaign.runner import Campaign
+from katanad.campaign.runner import Campaign, Outcome
+from katanad.cli.params import restore_command
 from katanad.cli.watch import progress_line
 from katanad.errors import EXIT_FAULT, EXIT_OK, InputError
 from katanad.plan import load_plan
@@ -120,9 +121,15 @@ def run(args: argparse.Namespace) -> int:
         )
     if outcome.verification is not None:
         print(outcome.verification.summary())
-    print(
-        f"written to the arm: {'yes' if outcome.written else 'no'}; report: {directory / 'report.md'}"
-    )
+    report = directory / "report.md"
+    shown = report if report.exists() else "none (the campaign ended before calibrating)"
+    print(f"written to the arm: {_written_text(outcome)}; report: {shown}")
+    if outcome.write_failure is not None and not outcome.write_failure.unchanged:
+        print(
+            "katanad run-campaign: to put back the set the arm held before the campaign: "
+            + restore_command(directory / "params-before.yaml", directory / "plan.yaml"),
+            file=sys.stderr,
+        )
     if outcome.status == "done":
         return EXIT_OK
     print(f"katanad run-campaign: {outcome.status}: {outcome.message}", file=sys.stderr)
@@ -136,6 +143,18 @@ def run(args: argparse.Namespace) -> int:
             f"resume with: katanad run-campaign {args.plan} --resume {directory}", file=sys.stderr
         )
     return EXIT_FAULT
+
+
+def _written_text(outcome: Outcome) -> str:
+    """Never "no" for an arm a failed write-back left holding part of the new set."""
+    failure = outcome.write_failure
+    if outcome.written:
+        return "yes"
+    if failure is None:
+        return "no"
+    if failure.unchanged:
+        return "no (the write-back failed and was rolled back: the old set in every node)"
+    return f"NOT COMPLETELY: {failure.describe()}"
 
 
 def _run_on_service(args: argparse.Namespace) -> int:

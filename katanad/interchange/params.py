@@ -5,7 +5,8 @@
     parameters: {alpha0: 0.0, a0: 0.0, ..., d6: 200.0}   # degrees and mm, all 23
 
 A file written for the arm must name all 23 parameters, so a missing line never silently means
-nominal; ``complete=False`` accepts a partial set over nominal (emulator truth files).
+nominal; ``complete=False`` accepts a partial set over nominal (emulator truth files). What goes
+into an arm passes ``check_writable`` first.
 """
 
 from __future__ import annotations
@@ -16,8 +17,19 @@ from typing import Any
 import numpy as np
 import yaml
 
+from drivers.katana.encoding import REAL32_MAX
 from katanad.errors import InputError
-from katanad.kinematics.model import NOMINAL, PARAMETER_NAMES, FloatArray, parameters_to_mapping
+from katanad.kinematics.model import (
+    IS_ANGLE,
+    NOMINAL,
+    PARAMETER_NAMES,
+    PLAUSIBLE_ANGLE_DEG,
+    PLAUSIBLE_DEVIATION,
+    PLAUSIBLE_LENGTH_MM,
+    FloatArray,
+    outside_band,
+    parameters_to_mapping,
+)
 
 FORMAT = "katanad-parameters/1"
 
@@ -73,3 +85,32 @@ def read_parameters(path: Path, complete: bool = True) -> FloatArray:
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: not valid YAML: {exc}") from None
     return parse_parameters(doc, str(path), complete)
+
+
+def check_writable(params: FloatArray, where: str) -> None:
+    """Refuse, naming every offending parameter, a set that must never reach an arm: a value
+    the nodes' REAL32 cannot hold, or one outside the plausibility band around the nominal
+    geometry (``katanad.kinematics.model.PLAUSIBLE_DEVIATION``). ``params write``/``restore``
+    and the campaign's write-back all check here, before anything is written.
+
+    Inside the band no value exceeds 210 (mm or deg), where REAL32 rounding moves it by less
+    than 8e-6; a tiny value (1e-50) rounds to 0, a change below 1e-44: nothing to refuse.
+    """
+    implausible = set(outside_band(params))
+    problems = []
+    for i, (name, value) in enumerate(zip(PARAMETER_NAMES, params, strict=True)):
+        unit = "deg" if IS_ANGLE[i] else "mm"
+        if not abs(value) <= REAL32_MAX:
+            problems.append(
+                f"parameters.{name} = {value:g} does not fit the arm's REAL32 (|x| <= 3.4e38)"
+            )
+        elif i in implausible:
+            problems.append(
+                f"parameters.{name} = {value:g} {unit} is outside {NOMINAL[i]:g} +- "
+                f"{PLAUSIBLE_DEVIATION[i]:g} {unit}"
+            )
+    if problems:
+        raise InputError(
+            f"{where}: refused, nothing written: {'; '.join(problems)} (plausibility band: "
+            f"nominal +- {PLAUSIBLE_LENGTH_MM:g} mm, +- {PLAUSIBLE_ANGLE_DEG:g} deg)"
+        )

@@ -66,6 +66,15 @@ _NOMINAL_BY_NAME = {
 NOMINAL: FloatArray = np.array([_NOMINAL_BY_NAME.get(name, 0.0) for name in PARAMETER_NAMES])
 NOMINAL.setflags(write=False)
 
+#: The plausibility band: how far from nominal a parameter given to an arm may lie, lengths
+#: +-10 mm and angles +-5 deg. A real Katana 450's errors are hundredths of a millimetre and at
+#: most about a tenth of a degree (Table 2); a value beyond the band is a unit slip, a typo or a
+#: calibration gone wrong, and the arm would move by it. Nothing outside it is written to an arm.
+PLAUSIBLE_LENGTH_MM = 10.0
+PLAUSIBLE_ANGLE_DEG = 5.0
+PLAUSIBLE_DEVIATION: FloatArray = np.where(IS_ANGLE, PLAUSIBLE_ANGLE_DEG, PLAUSIBLE_LENGTH_MM)
+PLAUSIBLE_DEVIATION.setflags(write=False)
+
 #: The paper's default calibrated set (its 17 parameters).
 PAPER_PARAMETERS: tuple[str, ...] = (
     "alpha0", "theta1", "alpha1", "theta2", "alpha2", "a2", "theta3", "beta2",
@@ -140,3 +149,10 @@ def within_limits(q_deg: FloatArray, margin_deg: float = 0.0) -> NDArray[np.bool
     upper = JOINT_LIMITS[:, 1] - margin_deg
     ok: NDArray[np.bool_] = np.all((q >= lower) & (q <= upper), axis=-1)
     return ok
+
+
+def outside_band(params: FloatArray) -> list[int]:
+    """Positions of the parameters further from nominal than the plausibility band allows
+    (a NaN is outside too)."""
+    deviation = np.abs(np.asarray(params, dtype=float) - NOMINAL)
+    return [int(i) for i in np.flatnonzero(~(deviation <= PLAUSIBLE_DEVIATION))]

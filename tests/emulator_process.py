@@ -1,0 +1,79 @@
+"""``katanad emulate`` as its own process, as a lab would run it: the arm's bus over socketcand on
+127.0.0.1, the tracker on its own loopback port, the non-volatile memory in a directory the test
+can read (``katana-nvm.json``: what a power cycle would bring back)."""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import subprocess
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+from drivers.katana import cia402 as od
+from drivers.katana.cia402 import ALL_NODES
+from drivers.katana.encoding import link_records
+from katanad.kinematics.model import NOMINAL
+
+ROOT = Path(__file__).resolve().parents[1]
+TRUTH = ROOT / "config" / "emulator" / "paper-table2.yaml"
+
+
+@dataclass(frozen=True)
+class EmulatorProcess:
+    can_port: int
+    tracker_port: int
+    state: Path
+
+    def stored(self) -> dict[int, tuple[tuple[float, ...], int, int]]:
+        """Per node, the stored (non-volatile) record, stamp and calibration id: what it powers
+        up with. A node never stored powers up with the factory model (nominal, stamp and id 0).
+        """
+        memory_file = self.state / "katana-nvm.json"
+        memory = json.loads(memory_file.read_text(encoding="utf-8")) if memory_file.exists() else {}
+        factory = link_records(NOMINAL)
+        out = {}
+        for node in ALL_NODES:
+            v = memory.get(str(node))
+            out[node] = (
+                (factory[node], 0, 0)
+                if v is None
+                else (
+                    tuple(float(v[f"0x{od.LINK_PARAMETERS:04X}:{s}"]) for s in range(1, 6)),
+                    int(v[f"0x{od.CALIBRATION_STAMP:04X}:0"]),
+                    int(v[f"0x{od.CALIBRATION_ID:04X}:0"]),
+                )
+            )
+        return out
+
+
+@contextmanager
+def emulator_process(state: Path) -> Iterator[EmulatorProcess]:
+    # stderr to a file, not a pipe: nobody reads it while the emulator runs, and a full pipe
+    # would block it.
+    log = state / "emulator.log"
+    with log.open("w", encoding="utf-8") as stderr:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "katanad", "emulate", "--truth", str(TRUTH), "--can-port", "0",
+             "--tracker-port", "0", "--speed", "0", "--state", str(state)],
+            stdout=subprocess.PIPE, stderr=stderr, text=True,
+        )  # fmt: skip
+    try:
+        assert proc.stdout is not None
+        ready = proc.stdout.readline()
+        match = re.search(
+            r"can=socketcand://127\.0\.0\.1:(\d+)/can0 tracker=127\.0\.0\.1:(\d+)", ready
+        )
+        assert match, ready + log.read_text(encoding="utf-8")
+        yield EmulatorProcess(int(match[1]), int(match[2]), state)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()

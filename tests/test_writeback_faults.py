@@ -1,0 +1,131 @@
+"""Issue 14.3: the link to the bus dies in the middle of a model write.
+
+Between katanad and a `katanad emulate` process sits a loopback forwarder (tests/tcp_cut.py),
+cut at swept moments of the write: just before or just after the k-th SDO request that changes
+the arm. Afterwards a plain canopen client reads, directly from the emulator, what each node
+works with (RAM), and the emulator's non-volatile memory says what a power cycle would bring
+back; katanad's claim about both must be true, node by node, and a write reported complete must
+have left the new set everywhere.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections import Counter
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from emulator_process import EmulatorProcess, emulator_process
+from model_write import (
+    SET_A,
+    SET_B,
+    at_model_request,
+    check_claim,
+    model_write_requests,
+    observe,
+    socketcand_arm,
+    targets,
+)
+from tcp_cut import CuttableLink
+
+from drivers.emulator.arm import ArmEmulator
+from drivers.katana import cia402 as od
+from drivers.katana.arm import BusConfig, KatanaArm
+from drivers.katana.errors import ArmSet, Holds, ParameterWriteError
+
+STAMP = 1_800_000_000
+
+
+@pytest.fixture(scope="module")
+def emu(tmp_path_factory: pytest.TempPathFactory) -> Iterator[EmulatorProcess]:
+    with emulator_process(tmp_path_factory.mktemp("nvm")) as process:
+        with socketcand_arm(process.can_port) as arm:  # a known set, stored in every node
+            arm.write_model(SET_A, 1, stamp=STAMP)
+        yield process
+
+
+class _Recorder:
+    """A cut point that never cuts: it keeps what the client sent."""
+
+    def __init__(self) -> None:
+        self.data = b""
+
+    def __call__(self, data: bytes) -> None:
+        self.data = data
+
+
+def test_a_write_cut_at_any_moment_is_reported_truthfully(emu: EmulatorProcess) -> None:
+    with CuttableLink(emu.can_port) as link:
+        recorder = _Recorder()
+        link.cut_at(recorder)
+        with socketcand_arm(link.port) as arm:  # uncut: how many requests a whole write takes
+            arm.write_model(SET_B, 2, stamp=STAMP + 1)
+        requests = model_write_requests(recorder.data)
+        total = len(requests)
+        stores = [k for k, r in enumerate(requests, start=1) if r.index == od.STORE_PARAMETERS]
+        assert len(stores) == 6 and stores[-1] == total  # the stores come last, one per node
+        # 18 moments spread over the nodes' downloads and read-backs, and every store.
+        moments = sorted({int(k) for k in np.linspace(1, stores[0] - 1, 18).round()} | {*stores})
+        ram, nvm = observe(emu.can_port), emu.stored()
+        claims: Counter[tuple[str, str]] = Counter()  # (in use, stored) as reported
+        for i, k in enumerate(moments):
+            before_ram, before_nvm = ram, nvm
+            params, cal, stamp = (SET_A, SET_B)[i % 2], 100 + i, STAMP + 100 + i
+            after = i % 3 != 0  # mostly the request arrives and its answer is lost
+            link.cut_at(at_model_request(k, after))
+            outcome = None
+            with socketcand_arm(link.port) as arm:
+                try:
+                    arm.write_model(params, cal, stamp=stamp)
+                except ParameterWriteError as exc:
+                    outcome = exc.outcome
+            ram, nvm = observe(emu.can_port), emu.stored()
+            target = targets(params, stamp, cal)
+            moment = f"cut {'after' if after else 'before'} request {k}/{total}"
+            assert link.was_cut.is_set(), moment
+            assert outcome is not None, f"{moment}: a cut write was reported complete"
+            assert outcome.bus_lost, moment
+            check_claim(f"{moment}, in use", outcome.in_use, ram, before_ram, target)
+            check_claim(f"{moment}, stored", outcome.stored, nvm, before_nvm, target)
+            # The claims are not vacuous: only the node the cut caught is unknown.
+            for memory in (outcome.in_use, outcome.stored):
+                assert list(memory.values()).count(Holds.UNKNOWN) <= 1, (moment, outcome)
+            claims[outcome.in_use_set.value, outcome.stored_set.value] += 1
+    print(f"\n{len(moments)} cuts, all reported truthfully; (in use, stored): {dict(claims)}")
+    in_use = Counter(a for a, _ in claims.elements())
+    stored = Counter(b for _, b in claims.elements())
+    assert in_use["mixed"] >= len(moments) // 2  # most cuts land between two nodes' changes
+    assert stored["mixed"] >= 4  # those between two stores leave a mixed non-volatile set
+
+
+def test_a_node_that_refuses_its_rollback_is_reported_as_it_is_while_the_bus_works(
+    tmp_path: Path,
+) -> None:
+    channel = f"katanad-wb-{uuid.uuid4().hex[:8]}"
+    with (
+        ArmEmulator(channel, speed=0, state_dir=tmp_path) as emulator,
+        KatanaArm(BusConfig("virtual", channel)) as arm,
+    ):
+        arm.write_model(SET_A, 1, stamp=STAMP)
+        checks = 0
+
+        def fault_before_node_4() -> bool:  # should_stop is asked before each node
+            nonlocal checks
+            checks += 1
+            if checks == 4:  # nodes 1-3 hold the new set now
+                emulator.refuse_sdo_write(4, od.LINK_PARAMETERS)  # node 4 refuses it ...
+                emulator.refuse_sdo_write(2, od.CALIBRATION_STAMP)  # ... node 2 its rollback
+            return False
+
+        with pytest.raises(ParameterWriteError) as info:
+            arm.write_model(SET_B, 2, stamp=STAMP + 1, should_stop=fault_before_node_4)
+        outcome = info.value.outcome
+        held = arm.read_model()
+    assert info.value.node == 4 and not outcome.bus_lost
+    assert outcome.in_use == {1: Holds.OLD, 2: Holds.NEW} | dict.fromkeys((3, 4, 5, 6), Holds.OLD)
+    assert outcome.stored_set is ArmSet.OLD and outcome.rolled_back == (1, 3, 4)
+    assert "a MIXED set (old in nodes 1, 3-6, new in node 2)" in str(info.value)
+    assert held.calibration_ids == {2: 2} | dict.fromkeys((1, 3, 4, 5, 6), 1)  # as claimed
+    assert held.mixed() is not None
