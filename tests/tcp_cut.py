@@ -27,7 +27,9 @@ class CuttableLink:
     def __init__(self, target_port: int) -> None:
         self.target_port = target_port
         self._listener = socket.create_server(("127.0.0.1", 0))
+        self._listener.settimeout(0.05)  # accept() wakes up to see close()
         self.port: int = self._listener.getsockname()[1]
+        self._closing = threading.Event()
         self._lock = threading.Lock()
         self._pairs: list[tuple[socket.socket, socket.socket]] = []
         self._threads: list[threading.Thread] = []
@@ -63,10 +65,11 @@ class CuttableLink:
             self.was_cut.set()
 
     def close(self) -> None:
-        self._listener.close()
+        self._closing.set()
         self.cut()
         for thread in self._threads:
             thread.join(timeout=5)
+        self._listener.close()
 
     def _close_pair(self, pair: tuple[socket.socket, socket.socket]) -> None:
         if pair in self._pairs:
@@ -78,11 +81,11 @@ class CuttableLink:
                 sock.close()
 
     def _accept(self) -> None:
-        while True:
+        while not self._closing.is_set():
             try:
                 client, _ = self._listener.accept()
-            except OSError:  # closed
-                return
+            except TimeoutError:
+                continue
             try:
                 server = socket.create_connection(("127.0.0.1", self.target_port), timeout=5)
             except OSError:

@@ -177,3 +177,18 @@ def test_a_closed_stdout_is_the_only_broken_pipe_that_means_piped_into_head() ->
     proc.stdout.close()  # the reader has gone before the first line is printed
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 0 and stderr == "", stderr
+
+
+def test_params_write_into_a_closed_pipe_still_writes_before_it_exits_0(
+    emu: EmulatorProcess, tmp_path: Path
+) -> None:
+    plan = socketcand_plan(tmp_path / "direct.yaml", emu.can_port, "katana-wb-direct")
+    file, params = _next_file(_files(tmp_path), observe(emu.can_port))
+    proc = _popen_katanad("params", "write", str(file), "--plan", str(plan))
+    assert proc.stdout is not None
+    proc.stdout.close()  # `katanad params write ... | true`
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 0 and stderr == "", stderr
+    held = observe(emu.can_port)
+    assert {n: m[0] for n, m in held.items()} == {n: m[0] for n, m in targets(params, 0, 0).items()}
+    assert emu.stored() == held

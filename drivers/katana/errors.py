@@ -96,12 +96,9 @@ def _memory_text(holds: Mapping[int, Holds]) -> str:
     state = arm_set(holds)
     if state in (ArmSet.OLD, ArmSet.NEW):
         return f"the {state.value.upper()} set in every node"
-    by_kind = {kind: [n for n, h in holds.items() if h is kind] for kind in Holds}
-    parts = [
-        f"{kind.value} in {nodes_text(nodes)}"
-        for kind, nodes in sorted(by_kind.items(), key=lambda item: min(item[1], default=99))
-        if nodes
-    ]
+    groups = [(kind, [n for n, h in holds.items() if h is kind]) for kind in Holds]
+    present = sorted((g for g in groups if g[1]), key=lambda g: min(g[1]))  # by first node
+    parts = [f"{kind.value} in {nodes_text(nodes)}" for kind, nodes in present]
     article = "a MIXED set" if state is ArmSet.MIXED else "an UNKNOWN set"
     return f"{article} ({', '.join(parts)})"
 

@@ -98,8 +98,9 @@ def _write(args: argparse.Namespace, plan: Plan) -> int:
         RobotLock(plan.robot),
         KatanaArm(bus_config(plan), arm_settings(plan)) as arm,
     ):
+        # Nothing goes to stdout before the write: a reader gone early (`| head`) must not end
+        # the command before it wrote, with exit 0.
         backup = _save_backup(args.file, arm.model, plan.robot)
-        print(f"the arm's current set saved to {backup}", flush=True)
         try:
             model = arm.write_model(
                 params, zlib.crc32(args.file.read_bytes()), should_stop=lambda: bool(received)
@@ -114,6 +115,7 @@ def _write(args: argparse.Namespace, plan: Plan) -> int:
             )
             return EXIT_FAULT
     print(f"{args.action}: {args.file} written, read back and stored in all six nodes")
+    print(f"the set the arm held before is saved in {backup}")
     if received:
         print(f"{command}: {signal.Signals(received[0]).name} came after the write completed")
     _print_model(model)
