@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from katanad.errors import InputError, clip
-from katanad.interchange.yaml_input import MAX_DOCUMENT_BYTES, load_yaml
+from katanad.interchange.yaml_input import read_yaml
 from katanad.kinematics.model import PARAMETER_NAMES
 
 Checker = Callable[[Any], Any]  # returns the normalised value or raises _Unexpected(expected)
@@ -477,22 +477,6 @@ def check_bus(bus: dict[str, Any], where: str) -> None:
         raise InputError(
             f"{where}: bus.interface: udp_multicast leaves this machine; use socketcand or virtual"
         )
-
-
-def read_yaml(path: Path) -> Any:
-    """A YAML file's document (bounded: ``load_yaml``); unreadable, oversized or invalid files
-    are an InputError naming them."""
-    try:
-        size = path.stat().st_size
-        if size > MAX_DOCUMENT_BYTES:  # refused before it is read into memory
-            raise InputError(
-                f"{path}: {size} bytes; a YAML document katanad reads is at most "
-                f"{MAX_DOCUMENT_BYTES} bytes"
-            )
-        data = path.read_bytes()
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    return load_yaml(data, str(path))
 
 
 def reference_table(schema: Schema) -> str:

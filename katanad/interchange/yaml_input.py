@@ -11,6 +11,7 @@ engineer writes them as numbers, so they are read as numbers.
 from __future__ import annotations
 
 import re
+from pathlib import Path
 from typing import Any
 
 import yaml
@@ -62,3 +63,19 @@ def load_yaml(text: str | bytes, where: str) -> Any:
         raise InputError(f"{where}: not valid YAML: {clip(str(exc), 300)}") from None
     except RecursionError:
         raise InputError(f"{where}: nested too deep to be a katanad document") from None
+
+
+def read_yaml(path: Path) -> Any:
+    """A YAML file's document (bounded: ``load_yaml``); unreadable, oversized or invalid files
+    are an InputError naming them."""
+    try:
+        size = path.stat().st_size
+        if size > MAX_DOCUMENT_BYTES:  # refused before it is read into memory
+            raise InputError(
+                f"{path}: {size} bytes; a YAML document katanad reads is at most "
+                f"{MAX_DOCUMENT_BYTES} bytes"
+            )
+        data = path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    return load_yaml(data, str(path))

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from katanad import plan as plans
+from katanad.interchange.yaml_input import read_yaml
 from katanad.plan import (
     Key,
     Plan,
@@ -127,7 +128,7 @@ def validate(doc: Any, where: str = "service config") -> ServiceConfig:
 def load_config(path: Path) -> ServiceConfig:
     """Read and validate a config file; ``bus.truth`` is found relative to the file's folder,
     a relative ``service.data_directory`` relative to where katanad runs."""
-    config = validate(plans.read_yaml(path), str(path))
+    config = validate(read_yaml(path), str(path))
     if config["bus"]["truth"]:
         config["bus"]["truth"] = str((path.parent / config["bus"]["truth"]).resolve())
     if config["zenoh"]["config_file"]:
