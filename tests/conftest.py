@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -9,6 +13,22 @@ from katanad.calibration.problem import Measurements
 from katanad.kinematics.model import PAPER_TABLE2, FloatArray, parameters_from_mapping
 from katanad.poses.iso9283 import cube_poses
 from katanad.simulation import simulate_measurements
+
+
+@pytest.fixture(scope="session", autouse=True)
+def private_lock_directory(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """This run's one-master locks in a directory of its own (inherited by every CLI and service
+    subprocess): another test run on the machine, or a real katanad, never holds them."""
+    directory = tmp_path_factory.mktemp("locks")
+    previous = os.environ.get("KATANAD_LOCK_DIR")
+    os.environ["KATANAD_LOCK_DIR"] = str(directory)
+    try:
+        yield directory
+    finally:
+        if previous is None:
+            del os.environ["KATANAD_LOCK_DIR"]
+        else:
+            os.environ["KATANAD_LOCK_DIR"] = previous
 
 
 @pytest.fixture(scope="session")
