@@ -31,12 +31,15 @@ def session_config(
 ) -> zenoh.Config:
     """A Zenoh config that goes only where it is told (no multicast unless asked). ``base`` (a
     lab's file with TLS and access control) is kept, but these four settings always win, so a
-    file cannot widen where katanad listens behind its config's back."""
+    file cannot widen where katanad listens behind its config's back. Timestamping is always on:
+    every sample katanad puts carries the session's HLC timestamp (Zenoh enables it by default
+    for routers only), so a subscriber can order and date samples without trusting payloads."""
     config = base or zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("listen/endpoints", json.dumps(list(listen)))
     config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     config.insert_json5("scouting/multicast/enabled", json.dumps(multicast_scouting))
+    config.insert_json5("timestamping/enabled", json.dumps(True))
     return config
 
 

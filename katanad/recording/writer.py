@@ -4,6 +4,13 @@ Messages are JSON on channels whose JSON Schemas live in ``protocols/schemas``. 
 flushes the chunk in progress and fsyncs after every completed pose (and every event), so a
 crash, even SIGKILL, loses at most the pose being measured; ``reader.read_recording`` recovers
 every flushed message from a file that never got its footer.
+
+Every message carries a per-channel sequence number (1, 2, ... in each file) and the file's
+DataEnd the CRC of its data section. Chunks are not compressed, by measurement (issue 16): a
+118-pose campaign at 50 tracker frames per pose (6303 messages) is 2.10 MB plain and 0.73 MB with
+zstd, but writing costs the same (12.4 vs 12.7 ms per pose, the per-pose fsync dominates), and
+with zstd a damaged chunk stops ``reader.read_recording`` with a decompression error (or a
+MemoryError from a corrupted uncompressed size) instead of keeping the poses before it.
 """
 
 from __future__ import annotations
@@ -48,9 +55,18 @@ class CampaignRecorder:
             self._stream: IO[bytes] = path.open("xb")
         except OSError as exc:
             raise FaultError(f"{path}: cannot open the recording: {exc.strerror or exc}") from None
-        self._writer = Writer(self._stream, compression=CompressionType.NONE, chunk_size=256 * 1024)
+        # The data section CRC (in DataEnd) lets a reader check the file end to end. No chunk
+        # compression: see the module docstring.
+        self._writer = Writer(
+            self._stream,
+            compression=CompressionType.NONE,
+            chunk_size=256 * 1024,
+            enable_data_crcs=True,
+        )
         self._writer.start(profile="", library="katanad")
         self._channels: dict[str, int] = {}
+        # MCAP sequence numbers: per channel, from 1 (0 means "not set" to readers).
+        self._sequence: dict[int, int] = {}
         for topic, schema in TOPICS.items():
             schema_id = self._writer.register_schema(
                 schema, "jsonschema", schema_text(schema).encode()
@@ -65,7 +81,12 @@ class CampaignRecorder:
         """Record one message on ``topic`` (a key of ``TOPICS``)."""
         ns = int((time.time() if stamp is None else stamp) * 1e9)
         data = json.dumps(message, separators=(",", ":")).encode()
-        self._writer.add_message(self._channels[topic], log_time=ns, data=data, publish_time=ns)
+        channel = self._channels[topic]
+        sequence = self._sequence.get(channel, 0) + 1
+        self._sequence[channel] = sequence
+        self._writer.add_message(
+            channel, log_time=ns, data=data, publish_time=ns, sequence=sequence
+        )
 
     def flush(self) -> None:
         """Everything so far to disk (chunk closed, stream flushed, fsync)."""
