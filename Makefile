@@ -23,7 +23,14 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check katanad drivers protocols tools tests
 	$(BIN)/mypy
 
-test: lint
+# The JSON Schema conformance test compiles the schemas with Ajv (strict mode), from the lock file.
+AJV := tests/ajv/node_modules/.installed
+
+$(AJV): tests/ajv/package.json tests/ajv/package-lock.json
+	npm ci --prefix tests/ajv --ignore-scripts --no-audit --no-fund --prefer-offline --silent
+	touch $(AJV)
+
+test: lint $(AJV)
 	$(BIN)/python -m pytest -q
 
 # The benchmarks run in their own environment, with the peer libraries: pybotics 3 pins
@@ -43,4 +50,4 @@ bench: $(BENCH_STAMP)
 	$(BENCH_VENV)/bin/python tools/bench.py --markdown docs/BENCHMARKS.md
 
 clean:
-	rm -rf $(VENV) build *.egg-info .mypy_cache .pytest_cache .ruff_cache
+	rm -rf $(VENV) build *.egg-info .mypy_cache .pytest_cache .ruff_cache tests/ajv/node_modules

@@ -1,5 +1,5 @@
 """The JSON Schemas in protocols/schemas are strict Draft 2020-12: Ajv compiles them in strict
-mode (installed here with ``npm ci`` from tests/ajv's lock file), Python's jsonschema accepts
+mode (installed by ``make test`` with ``npm ci`` from tests/ajv's lock file), Python's jsonschema accepts
 them against the 2020-12 meta-schema, and every ``required`` name is defined beside it."""
 
 from __future__ import annotations
@@ -26,23 +26,11 @@ def load(path: Path) -> dict[str, Any]:
 
 
 @pytest.fixture(scope="module")
-def ajv(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """tests/ajv installed with ``npm ci`` in a scratch directory; its strict.js."""
-    npm = shutil.which("npm")
-    assert npm is not None and shutil.which("node") is not None, "node and npm are installed"
-    work = tmp_path_factory.mktemp("ajv")
-    for name in ("package.json", "package-lock.json", "strict.js"):
-        shutil.copy2(AJV / name, work / name)
-    done = subprocess.run(
-        [npm, "ci", "--ignore-scripts", "--no-audit", "--no-fund", "--prefer-offline"],
-        cwd=work,
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-    )
-    assert done.returncode == 0, done.stdout + done.stderr
-    return work / "strict.js"
+def ajv() -> Path:
+    """tests/ajv/strict.js, with the Ajv that `make test` installs from tests/ajv's lock file."""
+    assert shutil.which("node") is not None, "node is installed"
+    assert (AJV / "node_modules" / "ajv").is_dir(), "Ajv installed: `make test` runs npm ci"
+    return AJV / "strict.js"
 
 
 def ajv_strict(script: Path, *paths: Path) -> subprocess.CompletedProcess[str]:
