@@ -6,7 +6,7 @@ robot: katana-emu
 
 bus:
   kind: emulator
-  truth: null                   # null: the paper's Table 2 arm (config/emulator/paper-table2.yaml)
+  truth: null                   # null: the paper's Table 2 arm (built in; config/emulator/paper-table2.yaml is the same arm)
   speed: 0                      # moves complete at once; 1 = real time
   heartbeat_ms: 100
 

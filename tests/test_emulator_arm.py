@@ -16,6 +16,7 @@ from drivers.emulator.arm import ArmEmulator
 from drivers.emulator.truth import Truth, load_truth
 from drivers.katana import cia402 as co
 from drivers.katana.encoding import COUNTS_PER_DEG, counts_to_model
+from katanad.campaign.hardware import emulator_truth
 from katanad.errors import InputError
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import INDEX, NOMINAL, PAPER_TABLE2, parameters_from_mapping
@@ -163,3 +164,12 @@ def test_corrupt_memory_file_is_named(tmp_path: Path) -> None:
     (tmp_path / "katana-nvm.json").write_text("{not json")
     with pytest.raises(InputError, match=r"katana-nvm\.json"):
         ArmEmulator(f"katanad-test-corrupt-{tmp_path.name}", state_dir=tmp_path)
+
+
+def test_the_built_in_default_truth_is_the_shipped_table2_file() -> None:
+    # An installed katanad has no config/ folder: its default emulated arm is built from the
+    # model's table, and must be exactly the arm the shipped truth file describes.
+    built_in = emulator_truth(None)
+    shipped = load_truth(CONFIG / "paper-table2.yaml")
+    np.testing.assert_array_equal(built_in.params, shipped.params)
+    assert (built_in.backlash, built_in.deflection) == (shipped.backlash, shipped.deflection)

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from drivers.emulator.truth import Truth, load_truth
 from drivers.katana.arm import ArmSettings, BusConfig, JointState, KatanaArm
 from drivers.tracker import (
     DEFAULT_GEOMETRY,
@@ -31,9 +32,8 @@ from drivers.tracker import (
 from katanad.calibration.problem import rotation_vector_matrix
 from katanad.campaign.stop import StopRequested, pause
 from katanad.errors import FaultError
+from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
 from katanad.plan import Plan
-
-DEFAULT_TRUTH = Path(__file__).resolve().parents[2] / "config" / "emulator" / "paper-table2.yaml"
 
 
 @dataclass
@@ -45,6 +45,14 @@ class Hardware:
     # itself never looks at them.
     emulator: Any = None
     tracker_emulator: Any = None
+
+
+def emulator_truth(path: str | Path | None) -> Truth:
+    """The emulated arm's truth: the file given, else the paper's Table 2 arm, built from the
+    model's own table (no data file to find: an installed katanad runs from any directory)."""
+    if path is None:
+        return Truth(params=parameters_from_mapping(PAPER_TABLE2), name="paper-table2")
+    return load_truth(path)
 
 
 def base_transform(plan: Plan) -> BaseTransform:
@@ -119,10 +127,9 @@ def connect(plan: Plan) -> Iterator[Hardware]:
                 TrackerEmulatorConfig,
                 frame_rate_for,
             )
-            from drivers.emulator.truth import load_truth
 
             channel = f"katanad-{uuid.uuid4().hex[:8]}"
-            truth = load_truth(bus["truth"] or DEFAULT_TRUTH)
+            truth = emulator_truth(bus["truth"])
             emulator = stack.enter_context(ArmEmulator(channel, truth, speed=bus["speed"]))
             emulated = TrackerEmulator(
                 emulator,

@@ -19,9 +19,8 @@ from typing import Any
 from drivers.emulator.arm import ArmEmulator
 from drivers.emulator.socketcand import SocketcandServer
 from drivers.emulator.tracker import TrackerEmulator, TrackerEmulatorConfig, frame_rate_for
-from drivers.emulator.truth import Truth, load_truth
+from katanad.campaign.hardware import emulator_truth
 from katanad.errors import EXIT_OK, FaultError, InputError
-from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
 
 DEFAULT_CAN_PORT = 29536  # socketcand's own default
 DEFAULT_TRACKER_PORT = 8765
@@ -40,19 +39,13 @@ def register(subparsers: Any) -> None:
     p.set_defaults(handler=run)
 
 
-def _truth(path: Path | None) -> Truth:
-    if path is None:
-        return Truth(params=parameters_from_mapping(PAPER_TABLE2), name="paper-table2")
-    return load_truth(path)
-
-
 def run(args: argparse.Namespace) -> int:
     if args.speed < 0:
         raise InputError(f"--speed must be >= 0, got {args.speed}")
     for option, port in (("--can-port", args.can_port), ("--tracker-port", args.tracker_port)):
         if not 0 <= port <= 65535:
             raise InputError(f"{option} must be 0..65535, got {port}")
-    truth = _truth(args.truth)
+    truth = emulator_truth(args.truth)
     # A plain flag: Event.set() inside a signal handler can deadlock against the main thread's
     # own Event.wait() (the handler runs on that thread, inside the wait).
     stop: list[int] = []
