@@ -193,21 +193,17 @@ def _records(params: np.ndarray) -> dict[int, tuple[float, ...]]:
     return link_records(params)
 
 
-def test_second_master_on_the_same_robot_is_refused(tmp_path: Path) -> None:
+def test_second_master_on_the_same_robot_is_refused(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     plan_file = tmp_path / "plan.yaml"
     plan_file.write_text(
         yaml.safe_dump({"robot": "katana-locked", "bus": {"kind": "emulator", "truth": TRUTH}}),
         encoding="utf-8",
     )
-    env = {**os.environ, "KATANAD_LOCK_DIR": str(tmp_path)}
-    os.environ["KATANAD_LOCK_DIR"] = str(tmp_path)
-    try:
-        with RobotLock("katana-locked"):
-            done = run_katanad(
-                "run-campaign", str(plan_file), "--out", str(tmp_path / "c"), timeout=60, env=env
-            )
-    finally:
-        del os.environ["KATANAD_LOCK_DIR"]
+    monkeypatch.setenv("KATANAD_LOCK_DIR", str(tmp_path))
+    with RobotLock("katana-locked"):
+        done = run_katanad("run-campaign", str(plan_file), "--out", str(tmp_path / "c"), timeout=60)
     assert done.returncode == 1
     assert f"in use by katanad pid {os.getpid()}" in done.stderr
     assert not list((tmp_path / "c").glob("*.mcap"))  # nothing recorded, nothing moved
