@@ -6,11 +6,15 @@ median and the spread (min..max) are printed. Cases compared with each other run
 the same process, so their ratio is the figure that counts. Groups:
 
 - core: katanad's kinematics, identification methods, influence analysis, IK, pose generation;
+- kinematics: IK of one target (scalar path against the vectorised one) and IK success over the
+  workspace (tools/bench_kinematics.py);
 - peers: FK against roboticstoolbox-python and pybotics, calibration against pybotics on the same
   simulated data (tools/bench_peers.py; needs the peers, as ``make bench`` installs them in
   ``.venv-bench``);
 - campaign: time per pose of a 118-pose emulator campaign, where it goes, CAN bus load
   (tools/bench_campaign.py);
+- scaling: ``calibrate`` on 118, 1 180 and 11 800 poses, time and memory
+  (tools/bench_kinematics.py);
 - memory: peak RSS of a campaign and of ``katanad calibrate``.
 
     python tools/bench.py [--repeat N] [--repeat-slow N] [--only core,peers,...]
@@ -31,7 +35,7 @@ from typing import Any
 
 import numpy as np
 import scipy
-from bench_timing import Table, Timing, measure
+from bench_timing import Table, Timing, fmt_ms, measure
 
 from katanad.calibration.identify import Options, identify
 from katanad.calibration.influence import influence
@@ -42,7 +46,7 @@ from katanad.poses.iso9283 import cube_poses, largest_cube
 from katanad.poses.sequence import Motion, sequence_poses
 from katanad.simulation import simulate_measurements
 
-GROUPS = ("core", "peers", "campaign", "memory")
+GROUPS = ("core", "kinematics", "peers", "scaling", "campaign", "memory")
 Case = tuple[str, Callable[[], object], str]
 #: The demo plan's motion limits (the plan defaults), for sequencing.
 MOTION = Motion(np.full(5, 30.0), np.full(5, 60.0))
@@ -158,7 +162,7 @@ def _git_commit() -> str:
 
 
 def headline_table(h: dict[str, Any]) -> Table:
-    """The figures the README quotes, with the targets of issue 8."""
+    """The figures the README quotes, with the targets of issues 8 and 15."""
     table = Table(
         "Headline (medians, ratios measured in the same run)", ["figure", "value", "target"]
     )
@@ -170,7 +174,7 @@ def headline_table(h: dict[str, Any]) -> Table:
     lm = timing("calibration katanad lm (same parameters)")
     pyb = timing("calibration pybotics least_squares")
     if lm is not None:
-        table.add("lm, 118 poses", f"{lm.ms()} ms", "< 50 ms " + _met(lm.median < 0.05))
+        table.add("lm, 118 poses", f"{lm.ms()} ms", "<= 10 ms " + _met(lm.median <= 0.01))
     if lm is not None and pyb is not None:
         ours, theirs = (
             h["held-out katanad lm (same parameters)"],
@@ -187,23 +191,17 @@ def headline_table(h: dict[str, Any]) -> Table:
             f"{ours:.4f} / {theirs:.4f} mm",
             "katanad <= pybotics " + _met(ours <= theirs),
         )
-    fk = timing("fk 100000 katanad forward_kinematics")
-    dh = timing("fk 100000 rtb DHRobot.fkine")
-    ets = timing("fk 100000 rtb ETS.fkine (C)")
-    if fk is not None:
+    _fk_rows(table, timing)
+    _ik_rows(table, h)
+    scaling = [value for key, value in h.items() if key.startswith("scaling ")]
+    if scaling:
         table.add(
-            "FK, 100 000 configurations", f"{fk.ms()} ms", "< 100 ms " + _met(fk.median < 0.1)
-        )
-    if fk is not None and dh is not None:
-        speed = dh.median / fk.median
-        table.add(
-            "FK vs rtb DHRobot.fkine loop, 100 000",
-            f"{speed:.0f}x faster",
-            ">= 10x " + _met(speed >= 10),
-        )
-    if fk is not None and ets is not None:
-        table.add(
-            "FK vs rtb compiled ETS.fkine, 100 000", f"{ets.median / fk.median:.1f}x faster", "-"
+            "calibrate (lm), 118 / 1 180 / 11 800 poses: time; peak traced memory",
+            " / ".join(t.ms() for t, _, _ in scaling)
+            + " ms; "
+            + " / ".join(f"{m:.1f}" for _, m, _ in scaling)
+            + " MiB",
+            "-",
         )
     for key, label in (
         ("campaign per pose", "campaign, wall time per pose (speed 0, in-process emulators)"),
@@ -223,6 +221,69 @@ def headline_table(h: dict[str, Any]) -> Table:
         if key.startswith("rss katanad"):
             table.add(f"peak RSS, {key[4:]}", f"{value:.0f} MiB", "-")
     return table
+
+
+def _fk_rows(table: Table, timing: Callable[[str], Timing | None]) -> None:
+    one = timing("fk 1 katanad forward_kinematics")
+    if one is not None:
+        table.add("FK, 1 configuration", f"{one.per(1)} us", "-")
+        for peer, label, factor in (
+            ("rtb ETS.fkine (C)", "rtb compiled ETS.fkine", 1.0),
+            ("pybotics Robot.fk loop", "pybotics Robot.fk", 2.0),
+        ):
+            theirs = timing(f"fk 1 {peer}")
+            if theirs is not None:
+                speed = theirs.median / one.median
+                table.add(
+                    f"FK vs {label}, 1 configuration",
+                    f"{speed:.1f}x faster",
+                    f"{'> 1x' if factor == 1.0 else '>= 2x'} " + _met(speed >= factor),
+                )
+    fk = timing("fk 100000 katanad forward_kinematics")
+    before = timing("fk 100000 katanad general walk (before)")
+    dh = timing("fk 100000 rtb DHRobot.fkine")
+    ets = timing("fk 100000 rtb ETS.fkine (C)")
+    if fk is not None:
+        table.add(
+            "FK, 100 000 configurations", f"{fk.ms()} ms", "< 100 ms " + _met(fk.median < 0.1)
+        )
+    if fk is not None and before is not None:
+        share = fk.median / before.median
+        table.add(
+            "FK 100 000: time against the general walk (before), same run",
+            f"{share:.2f}x ({fk.ms()} / {before.ms()} ms)",
+            "<= 0.5x " + _met(share <= 0.5),
+        )
+    if fk is not None and dh is not None:
+        speed = dh.median / fk.median
+        table.add(
+            "FK vs rtb DHRobot.fkine loop, 100 000",
+            f"{speed:.0f}x faster",
+            ">= 10x " + _met(speed >= 10),
+        )
+    if fk is not None and ets is not None:
+        table.add(
+            "FK vs rtb compiled ETS.fkine, 100 000", f"{ets.median / fk.median:.1f}x faster", "-"
+        )
+
+
+def _ik_rows(table: Table, h: dict[str, Any]) -> None:
+    for key, value in h.items():
+        if key.startswith("ik one "):
+            scalar, before = value["scalar path"], value["vectorised path (before)"]
+            table.add(
+                f"IK, 1 target to 1e-6 mm, {key[7:]} model (median over the workspace)",
+                f"{fmt_ms(scalar)} ms ({before / scalar:.0f}x faster than before)",
+                "<= 0.15 ms " + _met(scalar <= 0.15e-3),
+            )
+        if key.startswith("ik success ") and key.endswith(" scalar path"):
+            model = key[len("ik success ") : -len(" scalar path")]
+            (ours, worst), (theirs, _) = value, h[f"ik success {model} vectorised path"]
+            table.add(
+                f"IK solved over the workspace, {model}: scalar / vectorised",
+                f"{ours:.2%} / {theirs:.2%}, worst residual {worst:.1e} mm",
+                "same " + _met(ours == theirs and worst < 1e-6),
+            )
 
 
 def _met(ok: bool) -> str:
@@ -250,12 +311,20 @@ def run_groups(
 
     if "core" in groups:
         add(core_table(repeat))
+    if "kinematics" in groups:
+        import bench_kinematics
+
+        add(bench_kinematics.ik_tables(np.random.default_rng(11)))
     if "peers" in groups:
         import bench_peers
 
         rng = np.random.default_rng(7)
         add(bench_peers.fk_table(repeat, repeat_slow, rng))
         add(bench_peers.calibration_table(repeat_slow * 2))
+    if "scaling" in groups:
+        import bench_kinematics
+
+        add(bench_kinematics.scaling_table(repeat_slow))
     if "campaign" in groups:
         import bench_campaign
 
@@ -303,9 +372,11 @@ def markdown(
         "",
     ]
     import bench_campaign
+    import bench_kinematics
 
-    for paragraph in (bench_campaign.__doc__ or "").split("\n\n")[1:]:
-        parts += ["- " + " ".join(paragraph.split()), ""]
+    for module in (bench_kinematics, bench_campaign):
+        for paragraph in (module.__doc__ or "").split("\n\n")[1:]:
+            parts += ["- " + " ".join(paragraph.split()), ""]
     return "\n".join(parts)
 
 

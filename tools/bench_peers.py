@@ -28,6 +28,7 @@ from bench_timing import Table, measure_interleaved, ratio
 
 from katanad.calibration.identify import CalibrationResult, Options, identify
 from katanad.calibration.problem import Measurements
+from katanad.kinematics import forward
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import (
     INDEX,
@@ -208,9 +209,10 @@ def fk_table(
         "Forward kinematics of the nominal Katana (same configurations for all)",
         ["case", "configurations", "median ms", "min..max ms", "per FK us", "katanad faster by"],
         notes=[
-            "below 1x katanad is the slower: its FK is one vectorised numpy walk of the chain "
-            "with a fixed cost of about 0.2 ms per call, which a single configuration does not "
-            "amortise",
+            "katanad forward_kinematics: constant link transforms per model, then the joint "
+            "rotations, in plain floats for one configuration and blocked matrix products for "
+            "more; katanad general walk (before): the elementary walk that forward_kinematics was "
+            "before issue 15 (still the path of per-configuration parameters and of the Jacobian)",
             "FK check before timing (aborts above 1e-9 mm): " + "; ".join(checks)
             if checks
             else "no peer importable: katanad alone",
@@ -221,7 +223,8 @@ def fk_table(
         q = random_configurations(n, rng)
         q_rad = np.radians(q)
         cases: dict[str, Callable[[], object]] = {
-            "katanad forward_kinematics": lambda q=q: forward_kinematics(q)
+            "katanad forward_kinematics": lambda q=q: forward_kinematics(q),
+            "katanad general walk (before)": lambda q=q: forward._walk(q, NOMINAL, False),
         }
         cases.update({name: (lambda fk=fk, q_rad=q_rad: fk(q_rad)) for name, fk in peers.items()})
         slow = n > 1000

@@ -1,22 +1,34 @@
 """Forward kinematics and the analytic identification Jacobian, vectorised over configurations.
 
-The chain is walked once per call, six links deep, each step an elementary rotation or
-translation applied to all N configurations at once (rotations kept as three column arrays, so an
-elementary rotation is four multiply-adds). The Jacobian column of a parameter is the motion that
-parameter's elementary transform gives the tool point: ``u x (p - o)`` for a rotation about the
-unit axis ``u`` through ``o``, ``u`` for a translation along it. Orientation rows map the same
-elementary rotations through the ZXZ Euler-rate matrix.
+The general walk goes down the chain once per call, six links deep, each step an elementary
+rotation or translation applied to all N configurations at once (rotations kept as three column
+arrays, so an elementary rotation is four multiply-adds). It serves per-configuration parameters
+and the Jacobian: the Jacobian column of a parameter is the motion that parameter's elementary
+transform gives the tool point: ``u x (p - o)`` for a rotation about the unit axis ``u`` through
+``o``, ``u`` for a translation along it. Orientation rows map the same elementary rotations
+through the ZXZ Euler-rate matrix.
+
+With one parameter set for all configurations, ``forward_kinematics`` instead multiplies the
+per-model constant link transforms by the joint rotations (``katanad.kinematics.chain``): in
+plain floats for one configuration, in blocked matrix products for many.
 """
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
-from katanad.kinematics.model import LINKS, N_JOINTS, N_PARAMETERS, NOMINAL, FloatArray
+from katanad.kinematics.chain import LinkTransforms, pose_many, pose_one
+from katanad.kinematics.model import LINKS, N_JOINTS, N_PARAMETERS, NOMINAL, FloatArray, Link
 
 DEG = np.pi / 180.0
+
+#: A real value or an array of them: the scalar and the vectorised paths share code over it.
+Real = TypeVar("Real", float, FloatArray)
 
 
 @dataclass(frozen=True)
@@ -79,16 +91,20 @@ def rotation_angle(a: FloatArray, b: FloatArray) -> FloatArray:
     return angle
 
 
-def wrap_degrees(angle: FloatArray) -> FloatArray:
+def wrap_degrees(angle: Real) -> Real:
     """Angles (or angle differences) wrapped into [-180, 180)."""
-    wrapped: FloatArray = (np.asarray(angle) + 180.0) % 360.0 - 180.0
-    return wrapped
+    return (angle + 180.0) % 360.0 - 180.0
 
 
-def _prepare(q_deg: FloatArray, params: FloatArray) -> tuple[FloatArray, FloatArray]:
+def _joint_rows(q_deg: FloatArray) -> FloatArray:
     q = np.atleast_2d(np.asarray(q_deg, dtype=float))
     if q.shape[-1] != N_JOINTS:
         raise ValueError(f"joint angles must have {N_JOINTS} columns, got shape {q.shape}")
+    return q
+
+
+def _prepare(q_deg: FloatArray, params: FloatArray) -> tuple[FloatArray, FloatArray]:
+    q = _joint_rows(q_deg)
     p = np.asarray(params, dtype=float)
     if p.shape[-1] != N_PARAMETERS:
         raise ValueError(f"parameters must have {N_PARAMETERS} entries, got shape {p.shape}")
@@ -98,6 +114,9 @@ def _prepare(q_deg: FloatArray, params: FloatArray) -> tuple[FloatArray, FloatAr
 
 
 Step = tuple[int, bool, FloatArray, FloatArray]
+#: The link frame as its x, y, z axes and its origin, each (N, 3).
+Frame = tuple[FloatArray, FloatArray, FloatArray, FloatArray]
+ParameterValue = Callable[[int], FloatArray | float]
 
 
 def _walk(
@@ -106,47 +125,63 @@ def _walk(
     """Walk the chain; returns the tool pose, the link frames' origins and, if asked, per
     elementary step (parameter index, is_rotation, unit axis, point on the axis)."""
     q, p = _prepare(q_deg, params)
-    n = q.shape[0]
 
     def value(index: int) -> FloatArray | float:
         # Shared parameters stay scalars (cheapest to broadcast); per-configuration ones are
         # a column (N, 1).
         return float(p[index]) if p.ndim == 1 else p[:, index : index + 1]
 
-    x = np.tile([1.0, 0.0, 0.0], (n, 1))
-    y = np.tile([0.0, 1.0, 0.0], (n, 1))
-    z = np.tile([0.0, 0.0, 1.0], (n, 1))
-    origin = np.zeros((n, 3))
-    steps: list[Step] = []
+    frame = _base_frame(q.shape[0])
+    steps: list[Step] | None = [] if record_axes else None
     origins: list[FloatArray] = []
-
     for link in LINKS:
-        # Rx(alpha_{i-1}): x is unchanged.
-        if record_axes:
-            steps.append((link.alpha, True, x, origin))
-        c, s = np.cos(value(link.alpha) * DEG), np.sin(value(link.alpha) * DEG)
-        y, z = c * y + s * z, c * z - s * y
-        if link.beta is not None:  # Ry(beta_{i-1}): y is unchanged.
-            if record_axes:
-                steps.append((link.beta, True, y, origin))
-            c, s = np.cos(value(link.beta) * DEG), np.sin(value(link.beta) * DEG)
-            x, z = c * x - s * z, s * x + c * z
-        if record_axes:  # Tx(a_{i-1})
-            steps.append((link.a, False, x, origin))
-        origin = origin + value(link.a) * x
-        if link.theta is not None:  # Rz(q_i + theta_i offset): z is unchanged.
-            if record_axes:
-                steps.append((link.theta, True, z, origin))
-            angle = (q[:, link.joint - 1 : link.joint] + value(link.theta)) * DEG
-            c, s = np.cos(angle), np.sin(angle)
-            x, y = c * x + s * y, c * y - s * x
-        if link.d is not None:  # Tz(d_i)
-            if record_axes:
-                steps.append((link.d, False, z, origin))
-            origin = origin + value(link.d) * z
-        origins.append(origin)
+        frame = _advance(frame, link, value, q[:, link.joint - 1 : link.joint], steps)
+        origins.append(frame[3])
+    x, y, z, origin = frame
+    return ToolPose(origin, np.stack([x, y, z], axis=-1)), steps or [], origins
 
-    return ToolPose(origin, np.stack([x, y, z], axis=-1)), steps, origins
+
+def _base_frame(n: int) -> Frame:
+    axes = np.zeros((3, n, 3))
+    for k in range(3):
+        axes[k, :, k] = 1.0
+    return axes[0], axes[1], axes[2], np.zeros((n, 3))
+
+
+def _advance(
+    frame: Frame,
+    link: Link,
+    value: ParameterValue,
+    joint_deg: FloatArray,
+    steps: list[Step] | None,
+) -> Frame:
+    """Frame i-1 to frame i: Rx(alpha) [Ry(beta)] Tx(a) [Rz(q + theta)] [Tz(d)], recording each
+    elementary step's axis in ``steps`` if given."""
+    x, y, z, origin = frame
+    # Rx(alpha_{i-1}): x is unchanged.
+    if steps is not None:
+        steps.append((link.alpha, True, x, origin))
+    c, s = np.cos(value(link.alpha) * DEG), np.sin(value(link.alpha) * DEG)
+    y, z = c * y + s * z, c * z - s * y
+    if link.beta is not None:  # Ry(beta_{i-1}): y is unchanged.
+        if steps is not None:
+            steps.append((link.beta, True, y, origin))
+        c, s = np.cos(value(link.beta) * DEG), np.sin(value(link.beta) * DEG)
+        x, z = c * x - s * z, s * x + c * z
+    if steps is not None:  # Tx(a_{i-1})
+        steps.append((link.a, False, x, origin))
+    origin = origin + value(link.a) * x
+    if link.theta is not None:  # Rz(q_i + theta_i offset): z is unchanged.
+        if steps is not None:
+            steps.append((link.theta, True, z, origin))
+        angle = (joint_deg + value(link.theta)) * DEG
+        c, s = np.cos(angle), np.sin(angle)
+        x, y = c * x + s * y, c * y - s * x
+    if link.d is not None:  # Tz(d_i)
+        if steps is not None:
+            steps.append((link.d, False, z, origin))
+        origin = origin + value(link.d) * z
+    return x, y, z, origin
 
 
 def forward_kinematics(q_deg: FloatArray, params: FloatArray = NOMINAL) -> ToolPose:
@@ -154,9 +189,63 @@ def forward_kinematics(q_deg: FloatArray, params: FloatArray = NOMINAL) -> ToolP
 
     ``params`` is one parameter vector (23,) shared by all configurations, or one per
     configuration (N, 23), which lets per-pose identification run for all poses at once.
+    A shared vector takes the constant-link-transform paths, one configuration in scalar Python.
     """
-    pose, _, _ = _walk(q_deg, params, record_axes=False)
-    return pose
+    p = np.asarray(params, dtype=float)
+    if p.ndim != 1:
+        pose, _, _ = _walk(q_deg, p, record_axes=False)
+        return pose
+    links = link_transforms(p)
+    q = np.asarray(q_deg, dtype=float)
+    if q.shape in _ONE_CONFIGURATION:
+        try:
+            matrix = np.array(pose_one(q.ravel().tolist(), links)).reshape(1, 3, 4)
+        except ValueError:
+            pass  # an infinite angle (math refuses its cosine): the batch path gives NaN
+        else:
+            return ToolPose(matrix[:, :, 3], matrix[:, :, :3])
+    position, rotation = pose_many(_joint_rows(q), links)
+    return ToolPose(position, rotation)
+
+
+_ONE_CONFIGURATION = ((N_JOINTS,), (1, N_JOINTS))
+
+
+def link_transforms(params: FloatArray) -> LinkTransforms:
+    """The constant link transforms of one parameter vector (23,), cached per distinct vector."""
+    p = np.asarray(params, dtype=float)
+    if p.shape != (N_PARAMETERS,):
+        raise ValueError(f"parameters must have {N_PARAMETERS} entries, got shape {p.shape}")
+    return _link_transforms(p.tobytes())
+
+
+@functools.lru_cache(maxsize=16)
+def _link_transforms(key: bytes) -> LinkTransforms:
+    # All six K_i in one vectorised step of the general walk: each link as a row of a link with
+    # every elementary step, Rx Ry Tx Rz Tz, and zero (the identity) for a step it lacks. The
+    # joint angle is 0, so theta_i is in K_i; T_i(q) = K_i Rz(q) because the only step after
+    # the joint's rotation, Tz(d_i), is along its axis and so commutes with it.
+    params = np.frombuffer(key)
+    values = np.where(_STEP_PARAMETERS >= 0, params[_STEP_PARAMETERS], 0.0)
+    x, y, z, origin = _advance(
+        _base_frame(len(LINKS)),
+        _EVERY_STEP,
+        lambda index: values[:, index : index + 1],
+        np.zeros((len(LINKS), 1)),
+        None,
+    )
+    return LinkTransforms.from_matrices(np.stack([x, y, z, origin], axis=-1))
+
+
+#: A link with all five elementary steps, its "parameter indices" the columns of
+#: ``_STEP_PARAMETERS``: per link, the parameter of each step (-1 where the link lacks it).
+_EVERY_STEP = Link(joint=1, alpha=0, a=2, theta=3, d=4, beta=1)
+_STEP_PARAMETERS = np.array(
+    [
+        [-1 if i is None else i for i in (link.alpha, link.beta, link.a, link.theta, link.d)]
+        for link in LINKS
+    ]
+)
 
 
 def frame_origins(q_deg: FloatArray, params: FloatArray = NOMINAL) -> FloatArray:

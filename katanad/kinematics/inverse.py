@@ -6,26 +6,46 @@ the wrist **roll** ``q5``. With both fixed, the tool offset from joint 4 is a kn
 joint 1 follows from the horizontal distance and joints 2 and 3 from a planar two-link problem.
 That closed form is exact for the nominal model; for any other parameter set (a calibrated arm)
 it seeds a few Newton steps on the full model, holding pitch and roll.
+
+One target takes a scalar path (Python floats, the FK of ``katanad.kinematics.chain`` with its
+joint frames, a 3x3 solve by Cramer's rule); many take the vectorised one. Both run the same
+closed form, branch choice and Newton step, written once over ``_Ops``: numpy's functions for
+arrays, ``math``'s for floats.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Generic
 
 import numpy as np
 from numpy.typing import NDArray
 
-from katanad.kinematics.forward import DEG, linearise, wrap_degrees
-from katanad.kinematics.model import INDEX, JOINT_LIMITS, NOMINAL, FloatArray, within_limits
+from katanad.kinematics.chain import JointFrame, pose_one
+from katanad.kinematics.forward import DEG, Real, linearise, link_transforms, wrap_degrees
+from katanad.kinematics.model import INDEX, JOINT_LIMITS, NOMINAL, FloatArray
 
-_L2 = NOMINAL[INDEX["a2"]]
-_L3 = NOMINAL[INDEX["a3"]]
-_D5 = NOMINAL[INDEX["d5"]]
-_D6 = NOMINAL[INDEX["d6"]]
+_L2 = float(NOMINAL[INDEX["a2"]])
+_L3 = float(NOMINAL[INDEX["a3"]])
+_D5 = float(NOMINAL[INDEX["d5"]])
+_D6 = float(NOMINAL[INDEX["d6"]])
 _SEED_REACH = 1.01
 _SEED_SLACK_MM = 1.0
 _STRETCHED = 1.0 - 1e-6
 _JOINT_COLUMNS = [INDEX["theta1"], INDEX["theta2"], INDEX["theta3"], INDEX["theta4"]]
+_LOWER = tuple(float(v) for v in JOINT_LIMITS[:, 0])
+_UPPER = tuple(float(v) for v in JOINT_LIMITS[:, 1])
+_MIDDLE = tuple((lo + hi) / 2 for lo, hi in zip(_LOWER, _UPPER, strict=True))
+_HALF_RANGE = tuple((hi - lo) / 2 for lo, hi in zip(_LOWER, _UPPER, strict=True))
+#: A reduced Jacobian this close to singular (|det| relative to the product of its column
+#: lengths) is left to the pseudo-inverse, as the vectorised path does for every target.
+_SINGULAR = 1e-12
+
+Vector = tuple[Real, Real, Real]
+Joints = tuple[Real, Real, Real, Real, Real]
+Condition = bool | NDArray[np.bool_]
 
 
 @dataclass(frozen=True)
@@ -37,49 +57,139 @@ class IKResult:
     residual_mm: FloatArray
 
 
-def _closed_form_branches(targets: FloatArray, pitch: FloatArray, roll: FloatArray) -> FloatArray:
-    """The four nominal solutions (front/back x elbow sign), shape (4, N, 5); NaN if none."""
+@dataclass(frozen=True)
+class _Ops(Generic[Real]):
+    """The functions the shared IK steps need, for arrays (numpy) or for floats (math).
+
+    Every one propagates NaN, which marks a branch with no solution.
+    """
+
+    sin: Callable[[Real], Real]
+    cos: Callable[[Real], Real]
+    sqrt: Callable[[Real], Real]
+    arccos: Callable[[Real], Real]
+    arctan2: Callable[[Real, Real], Real]
+    maximum: Callable[[Real, float], Real]
+    clip: Callable[[Real, float, float], Real]
+    where: Callable[[Condition, Real, float], Real]
+    solve3: Callable[[Vector[Real], Vector[Real], Vector[Real], Vector[Real]], Vector[Real]]
+
+
+def _solve3_arrays(
+    b1: Vector[FloatArray], b2: Vector[FloatArray], b3: Vector[FloatArray], rhs: Vector[FloatArray]
+) -> Vector[FloatArray]:
+    # The pseudo-inverse keeps a singular configuration (stretched arm) from blowing up.
+    basis = np.stack([np.stack(b, axis=-1) for b in (b1, b2, b3)], axis=-1)
+    x = (np.linalg.pinv(basis) @ np.stack(rhs, axis=-1)[..., None])[..., 0]
+    return x[:, 0], x[:, 1], x[:, 2]
+
+
+def _solve3_floats(
+    b1: Vector[float], b2: Vector[float], b3: Vector[float], rhs: Vector[float]
+) -> Vector[float]:
+    # Cramer's rule: x_i = det(basis with column i replaced by rhs) / det(basis).
+    det = _triple(b1, b2, b3)
+    size = math.hypot(*b1) * math.hypot(*b2) * math.hypot(*b3)
+    if not abs(det) > _SINGULAR * size:
+        matrix = np.array([b1, b2, b3]).T
+        x = np.linalg.pinv(matrix) @ np.array(rhs)
+        return float(x[0]), float(x[1]), float(x[2])
+    return _triple(rhs, b2, b3) / det, _triple(b1, rhs, b3) / det, _triple(b1, b2, rhs) / det
+
+
+def _triple(a: Vector[float], b: Vector[float], c: Vector[float]) -> float:
+    """The determinant of the columns a, b, c: a . (b x c)."""
+    return (
+        a[0] * (b[1] * c[2] - b[2] * c[1])
+        + a[1] * (b[2] * c[0] - b[0] * c[2])
+        + a[2] * (b[0] * c[1] - b[1] * c[0])
+    )
+
+
+_ARRAYS: _Ops[FloatArray] = _Ops(
+    np.sin, np.cos, np.sqrt, np.arccos, np.arctan2, np.maximum, np.clip, np.where, _solve3_arrays
+)
+_FLOATS: _Ops[float] = _Ops(
+    math.sin,
+    math.cos,
+    math.sqrt,
+    math.acos,
+    math.atan2,
+    max,  # max(nan, 0.0) is nan: the first argument wins unless the second is larger
+    lambda x, lo, hi: min(max(x, lo), hi),
+    lambda condition, yes, no: yes if condition else no,
+    _solve3_floats,
+)
+
+
+def _closed_form(
+    target: Vector[Real], pitch: Real, roll: Real, ops: _Ops[Real]
+) -> list[Joints[Real]]:
+    """The four nominal solutions (front/back x elbow sign), joint angles in degrees; NaN if none."""
+    tx, ty, tz = target
     g, r = pitch * DEG, roll * DEG
     # Tool offset from joint 4's origin in frame 1 (x forward in the arm plane, y the pitch axis
     # side, z up): d5 along the roll axis, d6 along the tool axis that the roll swings.
-    off_x = -_D5 * np.sin(g) + _D6 * np.cos(g) * np.sin(r)
-    off_y = -_D6 * np.cos(r)
-    off_z = _D5 * np.cos(g) + _D6 * np.sin(g) * np.sin(r)
-    rho2 = targets[:, 0] ** 2 + targets[:, 1] ** 2
-    branches = []
-    with np.errstate(invalid="ignore"):
-        for front in (1.0, -1.0):
-            # Likewise a target a little inside the circle the lateral offset sweeps.
-            radial2 = rho2 - off_y**2
-            radial2 = np.where(radial2 > -2 * np.abs(off_y) * _SEED_SLACK_MM, radial2, np.nan)
-            u = front * np.sqrt(np.maximum(radial2, 0.0))
-            q1 = np.arctan2(targets[:, 1], targets[:, 0]) - np.arctan2(off_y, u)
-            x4, z4 = u - off_x, targets[:, 2] - off_z
-            cos3 = (x4**2 + z4**2 - _L2**2 - _L3**2) / (2 * _L2 * _L3)
-            # A target just beyond the nominal reach may be inside a calibrated arm's: seed it
-            # from a nearly stretched elbow and let the Newton steps decide.
-            cos3 = np.where(
-                np.abs(cos3) < _SEED_REACH, np.clip(cos3, -_STRETCHED, _STRETCHED), np.nan
+    off_x = -_D5 * ops.sin(g) + _D6 * ops.cos(g) * ops.sin(r)
+    off_y = -_D6 * ops.cos(r)
+    off_z = _D5 * ops.cos(g) + _D6 * ops.sin(g) * ops.sin(r)
+    rho2 = tx**2 + ty**2
+    branches: list[Joints[Real]] = []
+    for front in (1.0, -1.0):
+        # Likewise a target a little inside the circle the lateral offset sweeps.
+        radial2 = rho2 - off_y**2
+        radial2 = ops.where(radial2 > -2 * abs(off_y) * _SEED_SLACK_MM, radial2, math.nan)
+        u = front * ops.sqrt(ops.maximum(radial2, 0.0))
+        q1 = ops.arctan2(ty, tx) - ops.arctan2(off_y, u)
+        x4, z4 = u - off_x, tz - off_z
+        cos3 = (x4**2 + z4**2 - _L2**2 - _L3**2) / (2 * _L2 * _L3)
+        # A target just beyond the nominal reach may be inside a calibrated arm's: seed it
+        # from a nearly stretched elbow and let the Newton steps decide.
+        cos3 = ops.where(abs(cos3) < _SEED_REACH, ops.clip(cos3, -_STRETCHED, _STRETCHED), math.nan)
+        for elbow in (1.0, -1.0):
+            q3 = elbow * ops.arccos(cos3)
+            q2 = ops.arctan2(z4, x4) - ops.arctan2(_L3 * ops.sin(q3), _L2 + _L3 * ops.cos(q3))
+            q4 = g - q2 - q3
+            # Angles may come out a turn away from the limits' range.
+            branches.append(
+                (
+                    wrap_degrees(q1 / DEG),
+                    wrap_degrees(q2 / DEG),
+                    wrap_degrees(q3 / DEG),
+                    wrap_degrees(q4 / DEG),
+                    wrap_degrees(r / DEG),
+                )
             )
-            for elbow in (1.0, -1.0):
-                q3 = elbow * np.arccos(cos3)
-                q2 = np.arctan2(z4, x4) - np.arctan2(_L3 * np.sin(q3), _L2 + _L3 * np.cos(q3))
-                q4 = g - q2 - q3
-                q = np.stack([q1, q2, q3, q4, np.broadcast_to(r, q1.shape)], axis=-1) / DEG
-                # Angles may come out a turn away from the limits' range.
-                branches.append(wrap_degrees(q))
-    return np.stack(branches)
+    return branches
 
 
-def _pick_branch(branches: FloatArray, margin_deg: float) -> FloatArray:
-    """Per target, the in-limit branch nearest the middle of the joint ranges (NaN if none)."""
-    middle = JOINT_LIMITS.mean(axis=1)
-    half = np.diff(JOINT_LIMITS, axis=1)[:, 0] / 2
-    valid = within_limits(branches, margin_deg) & np.all(np.isfinite(branches), axis=-1)
-    score = np.where(valid, np.nansum(((branches - middle) / half) ** 2, axis=-1), np.inf)
-    best = np.argmin(score, axis=0)
-    chosen = np.take_along_axis(branches, best[None, :, None], axis=0)[0]
-    return np.where(np.isfinite(score.min(axis=0))[:, None], chosen, np.nan)
+def _inside(q: Joints[Real], margin_deg: float) -> Condition:
+    """Whether all five joints are inside the limits less ``margin_deg`` (False for NaN)."""
+    inside: Condition = True
+    for angle, lower, upper in zip(q, _LOWER, _UPPER, strict=True):
+        inside = inside & (angle >= lower + margin_deg) & (angle <= upper - margin_deg)
+    return inside
+
+
+def _branch_score(q: Joints[Real], margin_deg: float, ops: _Ops[Real]) -> Real:
+    """How far a branch is from the middle of the joint ranges; inf outside the limits."""
+    total = ((q[0] - _MIDDLE[0]) / _HALF_RANGE[0]) ** 2
+    for angle, middle, half in zip(q[1:], _MIDDLE[1:], _HALF_RANGE[1:], strict=True):
+        total = total + ((angle - middle) / half) ** 2
+    return ops.where(_inside(q, margin_deg), total, math.inf)
+
+
+def _newton_step(
+    columns: Sequence[Vector[Real]], error: Vector[Real], ops: _Ops[Real]
+) -> Vector[Real]:
+    """Change of q1, q2, q3 that removes ``error`` to first order, q4 following as
+    ``pitch - q2 - q3`` so the pitch stays as asked; ``columns`` are d(tool)/d(q1..q4)."""
+    j1, j2, j3, j4 = columns
+    return ops.solve3(j1, _minus(j2, j4), _minus(j3, j4), error)
+
+
+def _minus(a: Vector[Real], b: Vector[Real]) -> Vector[Real]:
+    return a[0] - b[0], a[1] - b[1], a[2] - b[2]
 
 
 def inverse_kinematics(
@@ -98,10 +208,41 @@ def inverse_kinematics(
     ``margin_deg``) come back with ``ok`` False.
     """
     targets = np.atleast_2d(np.asarray(targets_mm, dtype=float))
+    pitch = np.asarray(pitch_deg, dtype=float)
+    roll = np.asarray(roll_deg, dtype=float)
+    if targets.shape == (1, 3) and pitch.size == 1 and roll.size == 1:
+        return _solve_one(
+            (float(targets[0, 0]), float(targets[0, 1]), float(targets[0, 2])),
+            float(pitch.reshape(-1)[0]),
+            float(roll.reshape(-1)[0]),
+            params,
+            margin_deg,
+            tolerance_mm,
+            max_iterations,
+        )
+    return _solve_many(targets, pitch, roll, params, margin_deg, tolerance_mm, max_iterations)
+
+
+def _solve_many(
+    targets: FloatArray,
+    pitch_deg: FloatArray,
+    roll_deg: FloatArray,
+    params: FloatArray,
+    margin_deg: float,
+    tolerance_mm: float,
+    max_iterations: int,
+) -> IKResult:
+    """``inverse_kinematics`` of N targets (N, 3), vectorised."""
     n = targets.shape[0]
-    pitch = np.broadcast_to(np.asarray(pitch_deg, dtype=float), (n,))
-    roll = np.broadcast_to(np.asarray(roll_deg, dtype=float), (n,))
-    q = _pick_branch(_closed_form_branches(targets, pitch, roll), margin_deg)
+    pitch = np.broadcast_to(pitch_deg, (n,))
+    roll = np.broadcast_to(roll_deg, (n,))
+    with np.errstate(invalid="ignore"):
+        branches = _closed_form((targets[:, 0], targets[:, 1], targets[:, 2]), pitch, roll, _ARRAYS)
+    score = np.stack([_branch_score(b, margin_deg, _ARRAYS) for b in branches])
+    stacked = np.stack([np.stack(b, axis=-1) for b in branches])
+    best = np.argmin(score, axis=0)
+    chosen = np.take_along_axis(stacked, best[None, :, None], axis=0)[0]
+    q = np.where(np.isfinite(score.min(axis=0))[:, None], chosen, np.nan)
 
     solvable = np.all(np.isfinite(q), axis=1)
     qs = q[solvable].copy()
@@ -116,15 +257,61 @@ def inverse_kinematics(
         still = norm >= tolerance_mm
         if not still.any():
             break
-        j1, j2, j3, j4 = (lin.jacobian[still][:, :, c] for c in _JOINT_COLUMNS)
-        # Unknowns q1, q2, q3 with q4 = pitch - q2 - q3 so the pitch stays as asked; the
-        # pseudo-inverse keeps a singular configuration (stretched arm) from blowing up.
-        basis = np.stack([j1, j2 - j4, j3 - j4], axis=-1)
-        step = (np.linalg.pinv(basis) @ error[still][..., None])[..., 0]
+        jac = lin.jacobian[still]
+        columns = [(jac[:, 0, c], jac[:, 1, c], jac[:, 2, c]) for c in _JOINT_COLUMNS]
+        moving = error[still]
+        step = _newton_step(columns, (moving[:, 0], moving[:, 1], moving[:, 2]), _ARRAYS)
         rows = np.flatnonzero(active)[still]
-        qs[rows, :3] += step
+        qs[rows, :3] += np.stack(step, axis=-1)
         qs[rows, 3] = wrap_degrees(pitch[solvable][rows] - qs[rows, 1] - qs[rows, 2])
         active[np.flatnonzero(active)[~still]] = False
     q[solvable] = qs
-    ok = solvable & (residual < tolerance_mm) & within_limits(q, margin_deg)
+    ok = solvable & (residual < tolerance_mm) & _inside(tuple(q.T), margin_deg)
     return IKResult(q, ok, residual)
+
+
+def _solve_one(
+    target: Vector[float],
+    pitch: float,
+    roll: float,
+    params: FloatArray,
+    margin_deg: float,
+    tolerance_mm: float,
+    max_iterations: int,
+) -> IKResult:
+    """``inverse_kinematics`` of one target, in Python floats."""
+    branches = _closed_form(target, pitch, roll, _FLOATS)
+    scores = [_branch_score(b, margin_deg, _FLOATS) for b in branches]
+    best = min(range(len(branches)), key=scores.__getitem__)
+    if scores[best] == math.inf:
+        return IKResult(np.full((1, 5), np.nan), np.array([False]), np.array([math.inf]))
+    q = list(branches[best])
+    links = link_transforms(params)
+    residual = math.inf
+    for _ in range(max_iterations + 1):
+        frames: list[JointFrame] = []
+        pose = pose_one(q, links, frames)
+        position = (pose[3], pose[7], pose[11])
+        error = _minus(target, position)
+        residual = math.hypot(*error)
+        if residual < tolerance_mm:
+            break
+        columns = [_joint_column(axis, origin, position) for axis, origin in frames[:4]]
+        step = _newton_step(columns, error, _FLOATS)
+        q[0], q[1], q[2] = q[0] + step[0], q[1] + step[1], q[2] + step[2]
+        q[3] = wrap_degrees(pitch - q[1] - q[2])
+    joints = (q[0], q[1], q[2], q[3], q[4])
+    ok = residual < tolerance_mm and bool(_inside(joints, margin_deg))
+    return IKResult(np.array([q]), np.array([ok]), np.array([residual]))
+
+
+def _joint_column(
+    axis: Vector[float], origin: Vector[float], point: Vector[float]
+) -> Vector[float]:
+    """How ``point`` moves per degree of the joint turning about ``axis`` through ``origin``."""
+    dx, dy, dz = point[0] - origin[0], point[1] - origin[1], point[2] - origin[2]
+    return (
+        (axis[1] * dz - axis[2] * dy) * DEG,
+        (axis[2] * dx - axis[0] * dz) * DEG,
+        (axis[0] * dy - axis[1] * dx) * DEG,
+    )
