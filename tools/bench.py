@@ -134,6 +134,7 @@ def machine_info() -> list[str]:
         f"CPU: {cpu}, {os.cpu_count()} logical cores",
         f"Python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}",
         f"katanad commit: {_git_commit()}",
+        _load_average("at the start"),
     ]
     try:
         from threadpoolctl import threadpool_info
@@ -146,6 +147,13 @@ def machine_info() -> list[str]:
     except ImportError:
         lines.append("BLAS: threadpoolctl not installed")
     return lines
+
+
+def _load_average(when: str) -> str:
+    """The machine's run-queue load (other work shares the cores: read absolute figures in its
+    light, ratios are measured interleaved and hold)."""
+    one, five, fifteen = os.getloadavg()
+    return f"load average {when} (1 / 5 / 15 min): {one:.2f} / {five:.2f} / {fifteen:.2f}"
 
 
 def _git_commit() -> str:
@@ -394,6 +402,8 @@ def main() -> int:
     machine = machine_info()
     print("\n".join(machine), end="\n\n", flush=True)
     tables, figures = run_groups(groups, args.repeat, args.repeat_slow)
+    machine.append(_load_average("at the end"))
+    print(machine[-1])
     headline = headline_table(figures)
     print(headline.text())
     if args.markdown:
