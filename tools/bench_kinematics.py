@@ -5,8 +5,8 @@ IK of one target: targets are the tool points of random in-limit configurations 
 ranges shrunk by 10 %, so most have a solution), with the wrist pitch and roll of the
 configuration they came from. Each target is solved by the scalar path (what
 ``inverse_kinematics`` does with one target) and by the vectorised path on the same single target
-(what it did before issue 15), interleaved target by target; the figures are medians over the
-targets of one call each. Success: every target once more through both paths; the fraction solved
+(what it did before issue 15), one call per target; the two paths take turns, all targets per
+turn, for three rounds, so both see the same machine. The figures are medians over the calls. Success: every target once more through both paths; the fraction solved
 within limits and the worst residual of the solved ones, and whether the two paths agree.
 
 Scaling: ``calibrate`` (``identify`` with lm and the paper's 17 candidates, as ``katanad
@@ -40,6 +40,7 @@ from katanad.poses.iso9283 import cube_poses
 from katanad.simulation import simulate_measurements
 
 IK_TOLERANCE_MM = 1e-6
+IK_ROUNDS = 3
 LM = Options("lm")
 SCALING_SETS = (1, 10, 100)
 MODELS = {"nominal": NOMINAL, "calibrated (Table 2)": parameters_from_mapping(PAPER_TABLE2)}
@@ -70,7 +71,8 @@ def _ik_paths(
 
 def ik_tables(rng: np.random.Generator, count: int = 300) -> tuple[list[Table], dict[str, Any]]:
     timing = Table(
-        f"IK of one target to {IK_TOLERANCE_MM:g} mm ({count} workspace targets, one call each)",
+        f"IK of one target to {IK_TOLERANCE_MM:g} mm ({count} workspace targets, one call "
+        f"per target and round, {IK_ROUNDS} rounds)",
         ["model", "path", "median ms", "90th percentile ms", "max ms", "scalar faster by"],
         notes=[
             "vectorised path (before): the same targets one at a time through the vectorised "
@@ -88,11 +90,12 @@ def ik_tables(rng: np.random.Generator, count: int = 300) -> tuple[list[Table], 
         times: dict[str, list[float]] = {name: [] for name in paths}
         for call in paths.values():
             call(0)  # warm-up (the link transforms of this model are computed once here)
-        for k in range(count):
+        for _ in range(IK_ROUNDS):
             for name, call in paths.items():
-                start = time.perf_counter()
-                call(k)
-                times[name].append(time.perf_counter() - start)
+                for k in range(count):
+                    start = time.perf_counter()
+                    call(k)
+                    times[name].append(time.perf_counter() - start)
         medians = {name: statistics.median(t) for name, t in times.items()}
         for name, t in times.items():
             ordered = sorted(t)

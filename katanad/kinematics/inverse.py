@@ -173,9 +173,11 @@ def _inside(q: Joints[Real], margin_deg: float) -> Condition:
 
 def _branch_score(q: Joints[Real], margin_deg: float, ops: _Ops[Real]) -> Real:
     """How far a branch is from the middle of the joint ranges; inf outside the limits."""
-    total = ((q[0] - _MIDDLE[0]) / _HALF_RANGE[0]) ** 2
+    off = (q[0] - _MIDDLE[0]) / _HALF_RANGE[0]
+    total = off * off
     for angle, middle, half in zip(q[1:], _MIDDLE[1:], _HALF_RANGE[1:], strict=True):
-        total = total + ((angle - middle) / half) ** 2
+        off = (angle - middle) / half
+        total = total + off * off
     return ops.where(_inside(q, margin_deg), total, math.inf)
 
 
@@ -211,10 +213,11 @@ def inverse_kinematics(
     pitch = np.asarray(pitch_deg, dtype=float)
     roll = np.asarray(roll_deg, dtype=float)
     if targets.shape == (1, 3) and pitch.size == 1 and roll.size == 1:
+        tx, ty, tz = targets.ravel().tolist()
         return _solve_one(
-            (float(targets[0, 0]), float(targets[0, 1]), float(targets[0, 2])),
-            float(pitch.reshape(-1)[0]),
-            float(roll.reshape(-1)[0]),
+            (tx, ty, tz),
+            pitch.ravel().tolist()[0],
+            roll.ravel().tolist()[0],
             params,
             margin_deg,
             tolerance_mm,
