@@ -13,6 +13,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from drivers.katana import cia402 as od
 from drivers.katana.cia402 import ALL_NODES
@@ -25,9 +26,18 @@ TRUTH = ROOT / "config" / "emulator" / "paper-table2.yaml"
 
 @dataclass(frozen=True)
 class EmulatorProcess:
+    proc: subprocess.Popen[str]
     can_port: int
     tracker_port: int
     state: Path
+
+    def hardware(self, host: str = "127.0.0.1") -> dict[str, Any]:
+        """The ``bus`` and ``tracker`` sections of a plan or config that drive it."""
+        return {
+            "bus": {"kind": "can", "interface": "socketcand", "host": host,
+                    "port": self.can_port, "heartbeat_ms": 300},
+            "tracker": {"protocol": "ndi", "host": "127.0.0.1", "port": self.tracker_port},
+        }  # fmt: skip
 
     def stored(self) -> dict[int, tuple[tuple[float, ...], int, int]]:
         """Per node, the stored (non-volatile) record, stamp and calibration id: what it powers
@@ -55,6 +65,7 @@ class EmulatorProcess:
 def emulator_process(state: Path) -> Iterator[EmulatorProcess]:
     # stderr to a file, not a pipe: nobody reads it while the emulator runs, and a full pipe
     # would block it.
+    state.mkdir(parents=True, exist_ok=True)
     log = state / "emulator.log"
     with log.open("w", encoding="utf-8") as stderr:
         proc = subprocess.Popen(
@@ -69,7 +80,7 @@ def emulator_process(state: Path) -> Iterator[EmulatorProcess]:
             r"can=socketcand://127\.0\.0\.1:(\d+)/can0 tracker=127\.0\.0\.1:(\d+)", ready
         )
         assert match, ready + log.read_text(encoding="utf-8")
-        yield EmulatorProcess(int(match[1]), int(match[2]), state)
+        yield EmulatorProcess(proc, int(match[1]), int(match[2]), state)
     finally:
         proc.send_signal(signal.SIGTERM)
         try:

@@ -11,15 +11,12 @@ from __future__ import annotations
 import json
 import os
 import queue
-import re
 import signal
 import socket
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -241,47 +238,3 @@ def wait_idle(
             return status
         time.sleep(0.1)
     raise AssertionError("the campaign did not end")
-
-
-# -- the emulator as its own process ------------------------------------------------------------
-
-
-@dataclass
-class EmulatorProcess:
-    """``katanad emulate``: the arm behind socketcand and the tracker, on loopback ports."""
-
-    proc: subprocess.Popen[str]
-    can_port: int
-    tracker_port: int
-
-    def hardware(self, host: str = "127.0.0.1") -> dict[str, Any]:
-        """The ``bus`` and ``tracker`` sections of a plan or config that drive it."""
-        return {
-            "bus": {"kind": "can", "interface": "socketcand", "host": host,
-                    "port": self.can_port, "heartbeat_ms": 300},
-            "tracker": {"protocol": "ndi", "host": "127.0.0.1", "port": self.tracker_port},
-        }  # fmt: skip
-
-
-@contextmanager
-def emulator_process(state: Path) -> Iterator[EmulatorProcess]:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "katanad", "emulate", "--can-port", "0", "--tracker-port", "0",
-         "--speed", "0", "--state", str(state)],
-        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-    )  # fmt: skip
-    try:
-        assert proc.stdout is not None
-        ready = proc.stdout.readline()
-        match = re.search(
-            r"can=socketcand://127\.0\.0\.1:(\d+)/can0 tracker=127\.0\.0\.1:(\d+)", ready
-        )
-        assert match, ready
-        yield EmulatorProcess(proc, int(match[1]), int(match[2]))
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import yaml
 from cli import run_katanad
+from emulator_process import emulator_process
 
 from drivers.emulator.truth import load_truth
 from katanad.campaign.hardware import connect
@@ -31,26 +32,8 @@ TRUTH = ROOT / "config" / "emulator" / "paper-table2.yaml"
 
 @pytest.fixture(scope="module")
 def emulator(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
-    state = tmp_path_factory.mktemp("nvm")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "katanad", "emulate", "--truth", str(TRUTH), "--can-port", "0",
-         "--tracker-port", "0", "--speed", "0", "--state", str(state)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        assert proc.stdout is not None
-        ready = proc.stdout.readline()
-        match = re.search(
-            r"can=socketcand://127\.0\.0\.1:(\d+)/can0 tracker=127\.0\.0\.1:(\d+)", ready
-        )
-        assert match, ready + (proc.stderr.read() if proc.stderr else "")
-        yield {"can": int(match[1]), "tracker": int(match[2]), "proc": proc}
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+    with emulator_process(tmp_path_factory.mktemp("nvm")) as process:
+        yield {"can": process.can_port, "tracker": process.tracker_port, "proc": process.proc}
 
 
 def plan_doc(ports: dict[str, Any], **overrides: Any) -> dict[str, Any]:

@@ -25,13 +25,13 @@ import jsonschema
 import pytest
 import yaml
 import zenoh
+from emulator_process import emulator_process
 from netutil import free_port
 from service_fixtures import (
     ROBOT,
     Inbox,
     Service,
     ask,
-    emulator_process,
     plan_text,
     progress_of,
     start_service,

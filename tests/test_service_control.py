@@ -27,12 +27,12 @@ import pytest
 import yaml
 import zenoh
 from cli import run_katanad
+from emulator_process import emulator_process
 from service_fixtures import (
     ROBOT,
     Inbox,
     Service,
     ask,
-    emulator_process,
     plan_text,
     progress_of,
     start_service,
