@@ -142,10 +142,10 @@ def _walk(
 
 
 def _base_frame(n: int) -> Frame:
-    axes = np.zeros((3, n, 3))
-    for k in range(3):
-        axes[k, :, k] = 1.0
-    return axes[0], axes[1], axes[2], np.zeros((n, 3))
+    # Separate arrays: the Jacobian keeps some axes of the walk alive, and only those.
+    x, y, z = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
+    x[:, 0] = y[:, 1] = z[:, 2] = 1.0
+    return x, y, z, np.zeros((n, 3))
 
 
 def _advance(

@@ -239,14 +239,7 @@ def _solve_many(
     n = targets.shape[0]
     pitch = np.broadcast_to(pitch_deg, (n,))
     roll = np.broadcast_to(roll_deg, (n,))
-    with np.errstate(invalid="ignore"):
-        branches = _closed_form((targets[:, 0], targets[:, 1], targets[:, 2]), pitch, roll, _ARRAYS)
-    score = np.stack([_branch_score(b, margin_deg, _ARRAYS) for b in branches])
-    stacked = np.stack([np.stack(b, axis=-1) for b in branches])
-    best = np.argmin(score, axis=0)
-    chosen = np.take_along_axis(stacked, best[None, :, None], axis=0)[0]
-    q = np.where(np.isfinite(score.min(axis=0))[:, None], chosen, np.nan)
-
+    q = _seed_many(targets, pitch, roll, margin_deg)
     solvable = np.all(np.isfinite(q), axis=1)
     qs = q[solvable].copy()
     goal = targets[solvable]
@@ -271,6 +264,20 @@ def _solve_many(
     q[solvable] = qs
     ok = solvable & (residual < tolerance_mm) & _inside(tuple(q.T), margin_deg)
     return IKResult(q, ok, residual)
+
+
+def _seed_many(
+    targets: FloatArray, pitch: FloatArray, roll: FloatArray, margin_deg: float
+) -> FloatArray:
+    """Per target, the closed-form branch ``_branch_score`` prefers (N, 5); NaN if none."""
+    with np.errstate(invalid="ignore"):
+        branches = _closed_form((targets[:, 0], targets[:, 1], targets[:, 2]), pitch, roll, _ARRAYS)
+    score = np.stack([_branch_score(b, margin_deg, _ARRAYS) for b in branches])
+    best = np.argmin(score, axis=0)
+    # Per joint, each target's value from its best branch (no (4, N, 5) copy of all branches).
+    chosen = np.stack([np.choose(best, [b[j] for b in branches]) for j in range(5)], axis=-1)
+    seed: FloatArray = np.where(np.isfinite(score.min(axis=0))[:, None], chosen, np.nan)
+    return seed
 
 
 def _solve_one(
