@@ -6,8 +6,8 @@ median and the spread (min..max) are printed. Cases compared with each other run
 the same process, so their ratio is the figure that counts. Groups:
 
 - core: katanad's kinematics, identification methods, influence analysis, IK, pose generation;
-- kinematics: IK of one target (scalar path against the vectorised one) and IK success over the
-  workspace (tools/bench_kinematics.py);
+- kinematics: FK and IK of one model's fast paths against the code they replaced, IK success
+  over the workspace (tools/bench_kinematics.py);
 - peers: FK against roboticstoolbox-python and pybotics, calibration against pybotics on the same
   simulated data (tools/bench_peers.py; needs the peers, as ``make bench`` installs them in
   ``.venv-bench``);
@@ -199,7 +199,7 @@ def headline_table(h: dict[str, Any]) -> Table:
             f"{ours:.4f} / {theirs:.4f} mm",
             "katanad <= pybotics " + _met(ours <= theirs),
         )
-    _fk_rows(table, timing)
+    _fk_rows(table, h, timing)
     _ik_rows(table, h)
     scaling = [value for key, value in h.items() if key.startswith("scaling ")]
     if scaling:
@@ -231,7 +231,7 @@ def headline_table(h: dict[str, Any]) -> Table:
     return table
 
 
-def _fk_rows(table: Table, timing: Callable[[str], Timing | None]) -> None:
+def _fk_rows(table: Table, h: dict[str, Any], timing: Callable[[str], Timing | None]) -> None:
     one = timing("fk 1 katanad forward_kinematics")
     if one is not None:
         table.add("FK, 1 configuration", f"{one.per(1)} us", "-")
@@ -248,18 +248,18 @@ def _fk_rows(table: Table, timing: Callable[[str], Timing | None]) -> None:
                     f"{'> 1x' if factor == 1.0 else '>= 2x'} " + _met(speed >= factor),
                 )
     fk = timing("fk 100000 katanad forward_kinematics")
-    before = timing("fk 100000 katanad general walk (before)")
     dh = timing("fk 100000 rtb DHRobot.fkine")
     ets = timing("fk 100000 rtb ETS.fkine (C)")
     if fk is not None:
         table.add(
             "FK, 100 000 configurations", f"{fk.ms()} ms", "< 100 ms " + _met(fk.median < 0.1)
         )
-    if fk is not None and before is not None:
-        share = fk.median / before.median
+    if "fk paths 100000" in h:
+        fast, before = h["fk paths 100000"]
+        share = fast.median / before.median
         table.add(
-            "FK 100 000: time against the general walk (before), same run",
-            f"{share:.2f}x ({fk.ms()} / {before.ms()} ms)",
+            "FK 100 000, calibrated model: time against the general walk (before), same run",
+            f"{share:.2f}x ({fast.ms()} / {before.ms()} ms)",
             "<= 0.5x " + _met(share <= 0.5),
         )
     if fk is not None and dh is not None:
@@ -322,7 +322,8 @@ def run_groups(
     if "kinematics" in groups:
         import bench_kinematics
 
-        add(bench_kinematics.ik_tables(np.random.default_rng(11)))
+        add(bench_kinematics.fk_table(repeat, np.random.default_rng(11)))
+        add(bench_kinematics.ik_tables(np.random.default_rng(12)))
     if "peers" in groups:
         import bench_peers
 

@@ -1,5 +1,10 @@
-"""Single-target IK against the vectorised path, IK success over the workspace, and how
+"""FK and IK fast paths against the code they replaced, IK success over the workspace, and how
 ``calibrate`` scales with the number of poses (groups ``kinematics`` and ``scaling``).
+
+FK: ``forward_kinematics`` of the calibrated model (Table 2, betas included, so every elementary
+step is exercised) against the general elementary walk, which was ``forward_kinematics`` before
+issue 15 and is still the path of per-configuration parameters and of the Jacobian; the two are
+interleaved, same configurations, ``--repeat`` runs each.
 
 IK of one target: targets are the tool points of random in-limit configurations (the joint
 ranges shrunk by 10 %, so most have a solution), with the wrist pitch and roll of the
@@ -29,11 +34,11 @@ from typing import Any
 
 import numpy as np
 from bench_campaign import ROOT, peak_rss_mib
-from bench_timing import Table, fmt_ms, measure
+from bench_timing import Table, fmt_ms, measure, measure_interleaved, ratio
 
 from katanad.calibration.identify import Options, identify
 from katanad.interchange.csv import write_measurements
-from katanad.kinematics import inverse
+from katanad.kinematics import forward, inverse
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import JOINT_LIMITS, NOMINAL, PAPER_TABLE2, parameters_from_mapping
 from katanad.poses.iso9283 import cube_poses
@@ -41,10 +46,42 @@ from katanad.simulation import simulate_measurements
 
 IK_TOLERANCE_MM = 1e-6
 IK_ROUNDS = 3
+FK_SIZES = (1, 118, 100_000)
 LM = Options("lm")
 SCALING_SETS = (1, 10, 100)
 MODELS = {"nominal": NOMINAL, "calibrated (Table 2)": parameters_from_mapping(PAPER_TABLE2)}
 IKCall = Callable[[int], inverse.IKResult]
+
+
+def fk_table(repeat: int, rng: np.random.Generator) -> tuple[Table, dict[str, Any]]:
+    params = MODELS["calibrated (Table 2)"]
+    table = Table(
+        "FK of the calibrated model: forward_kinematics against the general walk (before)",
+        ["configurations", "path", "median ms", "min..max ms", "per FK us", "faster by"],
+    )
+    headline: dict[str, Any] = {}
+    for n in FK_SIZES:
+        q = rng.uniform(JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1], (n, 5))
+        timings = measure_interleaved(
+            {
+                "forward_kinematics": lambda q=q: forward_kinematics(q, params),
+                "general walk (before)": lambda q=q: forward._walk(q, params, False),
+            },
+            repeat,
+        )
+        fast, before = timings["forward_kinematics"], timings["general walk (before)"]
+        for name, timing in timings.items():
+            faster = ratio(before, fast) if timing is fast else ""
+            table.add(
+                f"{n:,}".replace(",", " "),
+                name,
+                timing.ms(),
+                timing.spread(),
+                timing.per(n),
+                faster,
+            )
+        headline[f"fk paths {n}"] = (fast, before)
+    return table, headline
 
 
 def _workspace_targets(

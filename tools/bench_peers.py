@@ -28,7 +28,6 @@ from bench_timing import Table, measure_interleaved, ratio
 
 from katanad.calibration.identify import CalibrationResult, Options, identify
 from katanad.calibration.problem import Measurements
-from katanad.kinematics import forward
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import (
     INDEX,
@@ -211,8 +210,7 @@ def fk_table(
         notes=[
             "katanad forward_kinematics: constant link transforms per model, then the joint "
             "rotations, in plain floats for one configuration and blocked matrix products for "
-            "more; katanad general walk (before): the elementary walk that forward_kinematics was "
-            "before issue 15 (still the path of per-configuration parameters and of the Jacobian)",
+            "more (against the walk it replaced: the kinematics group's FK table)",
             "FK check before timing (aborts above 1e-9 mm): " + "; ".join(checks)
             if checks
             else "no peer importable: katanad alone",
@@ -223,8 +221,7 @@ def fk_table(
         q = random_configurations(n, rng)
         q_rad = np.radians(q)
         cases: dict[str, Callable[[], object]] = {
-            "katanad forward_kinematics": lambda q=q: forward_kinematics(q),
-            "katanad general walk (before)": lambda q=q: forward._walk(q, NOMINAL, False),
+            "katanad forward_kinematics": lambda q=q: forward_kinematics(q)
         }
         cases.update({name: (lambda fk=fk, q_rad=q_rad: fk(q_rad)) for name, fk in peers.items()})
         slow = n > 1000
