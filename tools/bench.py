@@ -333,7 +333,7 @@ def run_groups(
     if "scaling" in groups:
         import bench_kinematics
 
-        add(bench_kinematics.scaling_table(repeat_slow))
+        add(bench_kinematics.scaling_table(repeat))
     if "campaign" in groups:
         import bench_campaign
 

@@ -11,14 +11,16 @@ ranges shrunk by 10 %, so most have a solution), with the wrist pitch and roll o
 configuration they came from. Each target is solved by the scalar path (what
 ``inverse_kinematics`` does with one target) and by the vectorised path on the same single target
 (what it did before issue 15), one call per target; the two paths take turns, all targets per
-turn, for three rounds, so both see the same machine. The figures are medians over the calls. Success: every target once more through both paths; the fraction solved
-within limits and the worst residual of the solved ones, and whether the two paths agree.
+turn, for three rounds, so both see the same machine. The figures are medians over the calls.
+Success: four times as many targets drawn the same way, each through both paths: the fraction
+solved within limits, the worst residual of the solved ones, and whether the paths agree.
 
 Scaling: ``calibrate`` (``identify`` with lm and the paper's 17 candidates, as ``katanad
-calibrate`` runs it) on 118, 1 180 and 11 800 simulated poses (1, 10 and 100 ISO 9283 pose sets of
-118 with different seeds, truth = Table 2). Time: in-process median; memory: the peak of numpy's
-and Python's allocations during the call (``tracemalloc``), and the peak RSS and wall time of the
-real ``katanad calibrate FILE.csv`` process (which also holds out 20 % and writes its report).
+calibrate`` runs it) on 118, 1 180 and 11 800 simulated poses (1, 10 and 100 ISO 9283 pose sets
+of 118 with different seeds, truth = Table 2). Time: in-process median of ``--repeat`` runs;
+memory: the peak of numpy's and Python's allocations during the call (``tracemalloc``), and the
+peak RSS and wall time of the real ``katanad calibrate FILE.csv`` process (which also holds out
+20 % and writes its report).
 """
 
 from __future__ import annotations
