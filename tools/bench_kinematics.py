@@ -194,8 +194,8 @@ def scaling_table(repeat: int) -> tuple[Table, dict[str, Any]]:
             "katanad calibrate peak RSS MiB",
         ],
         notes=[
-            "the CLI figures include the interpreter and the CLI's imports "
-            "(about 1 s and 88 MiB on their own, see the peak RSS table), its 20 % hold-out and report"
+            "the CLI figures include the interpreter and the CLI's imports (about 1 s and "
+            "88 MiB on their own, see the peak RSS table), its 20 % hold-out and report"
         ],
     )
     headline: dict[str, Any] = {}

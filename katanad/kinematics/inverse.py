@@ -125,7 +125,7 @@ _FLOATS: _Ops[float] = _Ops(
 def _closed_form(
     target: Vector[Real], pitch: Real, roll: Real, ops: _Ops[Real]
 ) -> list[Joints[Real]]:
-    """The four nominal solutions (front/back x elbow sign), joint angles in degrees; NaN if none."""
+    """The four nominal solutions (front/back x elbow sign), angles in degrees; NaN if none."""
     tx, ty, tz = target
     g, r = pitch * DEG, roll * DEG
     # Tool offset from joint 4's origin in frame 1 (x forward in the arm plane, y the pitch axis
