@@ -1,18 +1,24 @@
-"""Shared fixtures: simulated measurements of the paper's Table 2 arm."""
+"""Shared fixtures: simulated Table 2 measurements, this run's private lock directory, and one
+`katanad serve` (with a Zenoh client session) per service test module."""
 
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
+from service_fixtures import Service, ask, start_service, stop_service
 
 from katanad.calibration.problem import Measurements
 from katanad.kinematics.model import PAPER_TABLE2, FloatArray, parameters_from_mapping
 from katanad.poses.iso9283 import cube_poses
 from katanad.simulation import simulate_measurements
+from katanad.telemetry import session_config
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -56,3 +62,35 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         kept = [item for item in items if item.get_closest_marker("soak") is None]
         config.hook.pytest_deselected(items=[item for item in items if item not in kept])
         items[:] = kept
+
+
+# -- one `katanad serve` per service test module, and a Zenoh client session to it ----------------
+
+
+@pytest.fixture(scope="module")
+def workdir() -> Iterator[Path]:
+    # Short, so the notify socket's path stays well under the 108-byte sun_path limit.
+    path = Path(tempfile.mkdtemp(prefix="katanad-svc-"))
+    try:
+        yield path
+    finally:
+        shutil.rmtree(path, ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def service(workdir: Path) -> Iterator[Service]:
+    started = start_service(workdir)
+    try:
+        yield started
+    finally:
+        stop_service(started)
+
+
+@pytest.fixture(scope="module")
+def session(service: Service) -> Iterator[zenoh.Session]:
+    s = zenoh.open(session_config(connect=[service.endpoint], multicast_scouting=False))
+    try:
+        ask(s, "status")  # connected and routed before any test counts replies
+        yield s
+    finally:
+        s.close()  # type: ignore[no-untyped-call]

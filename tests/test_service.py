@@ -15,9 +15,7 @@ import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -55,34 +53,6 @@ VENV_KATANAD = Path(sys.executable).parent / "katanad"
 def schema(name: str) -> dict[str, Any]:
     loaded: dict[str, Any] = json.loads(schema_text(name))
     return loaded
-
-
-@pytest.fixture(scope="module")
-def workdir() -> Iterator[Path]:
-    # Short, so the notify socket's path stays well under the 108-byte sun_path limit.
-    path = Path(tempfile.mkdtemp(prefix="katanad-svc-"))
-    try:
-        yield path
-    finally:
-        shutil.rmtree(path, ignore_errors=True)
-
-
-@pytest.fixture(scope="module")
-def service(workdir: Path) -> Iterator[Service]:
-    started = start_service(workdir)
-    try:
-        yield started
-    finally:
-        stop_service(started)
-
-
-@pytest.fixture(scope="module")
-def session(service: Service) -> Iterator[zenoh.Session]:
-    s = zenoh.open(session_config(connect=[service.endpoint], multicast_scouting=False))
-    try:
-        yield s
-    finally:
-        s.close()  # type: ignore[no-untyped-call]
 
 
 # -- the tests --------------------------------------------------------------------------------

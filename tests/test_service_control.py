@@ -13,17 +13,13 @@ from __future__ import annotations
 import json
 import os
 import queue
-import shutil
 import subprocess
 import sys
-import tempfile
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import jsonschema
-import pytest
 import yaml
 import zenoh
 from cli import run_katanad
@@ -54,35 +50,6 @@ QUICK = {
     "sampling": {"frames": 6, "min_frames": 4},
     "verification": {"enabled": False},
 }
-
-
-@pytest.fixture(scope="module")
-def workdir() -> Iterator[Path]:
-    # Short, so the notify socket's path stays well under the 108-byte sun_path limit.
-    path = Path(tempfile.mkdtemp(prefix="katanad-ctl-"))
-    try:
-        yield path
-    finally:
-        shutil.rmtree(path, ignore_errors=True)
-
-
-@pytest.fixture(scope="module")
-def service(workdir: Path) -> Iterator[Service]:
-    started = start_service(workdir)
-    try:
-        yield started
-    finally:
-        stop_service(started)
-
-
-@pytest.fixture(scope="module")
-def session(service: Service) -> Iterator[zenoh.Session]:
-    s = zenoh.open(session_config(connect=[service.endpoint], multicast_scouting=False))
-    try:
-        ask(s, "status")  # connected and routed before any test counts replies
-        yield s
-    finally:
-        s.close()  # type: ignore[no-untyped-call]
 
 
 def replies(
@@ -308,7 +275,7 @@ def test_hostile_plans_sent_to_start_are_refused_small_and_fast(
     oversized = "robot: katana-svc\n# " + "x" * (2 << 20) + "\n"
     for text, message in (
         (bomb, "aliases (*name) are not accepted"),
-        (oversized, "bytes; at most"),
+        (oversized, "bytes; a document katanad reads is at most"),
         ("robot: katana-svc\nmotion: {settle_s: .nan}\n", "motion.settle_s: expected"),
     ):
         started = time.monotonic()

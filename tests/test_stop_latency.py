@@ -8,14 +8,13 @@ start of the write-back); the CLI runs send real signals to a real ``katanad run
 from __future__ import annotations
 
 import dataclasses
-import os
 import re
 import signal
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +28,7 @@ from katanad.campaign.hardware import Hardware, connect
 from katanad.campaign.runner import Campaign, Outcome
 from katanad.plan import Plan
 from katanad.recording.reader import read_recording
+from katanad.telemetry import CampaignTelemetry
 
 STOP_BOUND_S = 2.0  # the issue's bound: request to run() returned, the arm holding
 
@@ -67,6 +67,17 @@ class StopOnFrame:
         self.source.discard_pending()
 
 
+class Observed(CampaignTelemetry):
+    """No Zenoh session: every event and progress payload goes to ``observe`` instead."""
+
+    def __init__(self, robot: str) -> None:
+        super().__init__(None, robot)
+        self.observe: Callable[[dict[str, Any]], None] = lambda _: None
+
+    def publish(self, suffix: str, payload: Mapping[str, Any]) -> None:
+        self.observe(dict(payload))
+
+
 @dataclasses.dataclass
 class Stopped:
     outcome: Outcome
@@ -94,7 +105,13 @@ def run_and_stop(
     requested: list[float] = []
     with connect(plan) as hw:
         tracker = StopOnFrame(hw.tracker, frame or 0)
-        campaign = Campaign(plan, directory, echo=lambda _: None)
+        campaign = Campaign(
+            plan,
+            directory,
+            telemetry=Observed(plan.robot),
+            progress=lambda p: observe(p),
+            echo=lambda _: None,
+        )
         tracker.campaign = campaign
 
         def request() -> None:
@@ -111,12 +128,8 @@ def run_and_stop(
             else:
                 request()
 
-        campaign.on_progress = observe
-        publish = campaign.telemetry.publish
-        campaign.telemetry.publish = lambda suffix, payload: (
-            observe(dict(payload)),
-            publish(suffix, payload),
-        )  # type: ignore[method-assign]
+        assert isinstance(campaign.telemetry, Observed)
+        campaign.telemetry.observe = observe
         if during_write_back:
             write_model = hw.arm.write_model
 
@@ -263,31 +276,22 @@ def slow_plan_file(tmp_path: Path) -> Path:
     return path
 
 
-@pytest.fixture
-def lock_dir(tmp_path: Path) -> Iterator[dict[str, str]]:
-    yield {**os.environ, "KATANAD_LOCK_DIR": str(tmp_path), "MPLBACKEND": "Agg"}
+def start_campaign(plan_file: Path, directory: Path) -> subprocess.Popen[str]:
+    """``katanad run-campaign PLAN --out DIR`` as its own process (this run's lock directory)."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "katanad", "run-campaign", str(plan_file), "--out", str(directory)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_signal_mid_move_ends_the_process_within_2_s(
-    tmp_path: Path, slow_plan_file: Path, lock_dir: dict[str, str], signum: int
+    tmp_path: Path, slow_plan_file: Path, signum: int
 ) -> None:
     directory = tmp_path / "c"
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "katanad",
-            "run-campaign",
-            str(slow_plan_file),
-            "--out",
-            str(directory),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=lock_dir,
-    )
+    proc = start_campaign(slow_plan_file, directory)
     try:
         deadline = time.monotonic() + 60
         while not any(directory.glob("campaign-*.mcap")) and time.monotonic() < deadline:
@@ -306,24 +310,10 @@ def test_signal_mid_move_ends_the_process_within_2_s(
 
 
 def test_ctrl_c_in_the_first_half_second_prints_no_traceback(
-    slow_plan_file: Path, lock_dir: dict[str, str], tmp_path: Path
+    slow_plan_file: Path, tmp_path: Path
 ) -> None:
     for n, delay in enumerate((0.1, 0.2, 0.3, 0.4, 0.5)):
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "katanad",
-                "run-campaign",
-                str(slow_plan_file),
-                "--out",
-                str(tmp_path / f"c{n}"),
-            ],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env=lock_dir,
-        )
+        proc = start_campaign(slow_plan_file, tmp_path / f"c{n}")
         time.sleep(delay)
         proc.send_signal(signal.SIGINT)
         try:

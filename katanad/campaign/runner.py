@@ -142,11 +142,9 @@ class Campaign:
         if arm is not None:
             arm.request_halt()
 
-    @property
     def finished(self) -> bool:
         """Whether an earlier run of this campaign ended it (report written): nothing to resume."""
-        self._earlier = self._read_earlier()
-        return any(e.get("kind") == "finished" for e in self._earlier.topic("/campaign/events"))
+        return _ended(self._read_earlier())
 
     # -- entry points ------------------------------------------------------------------------
 
@@ -162,7 +160,8 @@ class Campaign:
         return cls(validate(doc, str(stored)), directory, **kwargs)
 
     def run(self, hardware: Hardware | None = None) -> Outcome:
-        if self.finished:  # never reconnect, move, re-calibrate or rewrite a finished campaign
+        self._earlier = self._read_earlier()
+        if _ended(self._earlier):  # never reconnect, move, re-calibrate or rewrite it again
             raise InputError(
                 f"{self.directory}: campaign {self.campaign_id} is already done (report.md, "
                 "result.json); nothing to resume"
@@ -498,6 +497,10 @@ class Campaign:
         self.telemetry.publish("campaign/progress", payload)
         if self.on_progress is not None:
             self.on_progress(payload)
+
+
+def _ended(recording: Recording) -> bool:
+    return any(e.get("kind") == "finished" for e in recording.topic("/campaign/events"))
 
 
 def _improvement(result: CalibrationResult) -> float:

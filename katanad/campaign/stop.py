@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 
 class StopRequested(Exception):  # noqa: N818 - a request, not an error
@@ -13,6 +14,6 @@ class StopRequested(Exception):  # noqa: N818 - a request, not an error
 def pause(stop: threading.Event | None, seconds: float) -> None:
     """Sleep ``seconds``, cut short (raising StopRequested) the moment ``stop`` is set."""
     if stop is None:
-        threading.Event().wait(seconds)
+        time.sleep(seconds)
     elif stop.wait(seconds):
         raise StopRequested

@@ -110,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
             if args.resume
             else Campaign(plan, directory, **kwargs)
         )
-        if args.resume and campaign.finished:
+        if args.resume and campaign.finished():
             print(
                 f"campaign {campaign.campaign_id}: already done, nothing to resume; "
                 f"report: {directory / 'report.md'}"

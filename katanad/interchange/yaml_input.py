@@ -43,15 +43,18 @@ class _Loader(yaml.SafeLoader):
 _Loader.add_implicit_resolver("tag:yaml.org,2002:float", _EXPONENT_FLOAT, list("-+0123456789."))
 
 
+def check_size(size: int, where: str) -> None:
+    """Refuse a document larger than MAX_DOCUMENT_BYTES, before it is read, decoded or parsed."""
+    if size > MAX_DOCUMENT_BYTES:
+        raise InputError(
+            f"{where}: {size} bytes; a document katanad reads is at most {MAX_DOCUMENT_BYTES} bytes"
+        )
+
+
 def load_yaml(text: str | bytes, where: str) -> Any:
     """The document in ``text``; InputError naming ``where`` if it is too large, not UTF-8, not
     YAML, uses aliases or nests too deep."""
-    size = len(text.encode("utf-8") if isinstance(text, str) else text)
-    if size > MAX_DOCUMENT_BYTES:
-        raise InputError(
-            f"{where}: {size} bytes; a YAML document katanad reads is at most "
-            f"{MAX_DOCUMENT_BYTES} bytes"
-        )
+    check_size(len(text.encode("utf-8") if isinstance(text, str) else text), where)
     if isinstance(text, bytes):
         try:
             text = text.decode("utf-8")
@@ -69,12 +72,7 @@ def read_yaml(path: Path) -> Any:
     """A YAML file's document (bounded: ``load_yaml``); unreadable, oversized or invalid files
     are an InputError naming them."""
     try:
-        size = path.stat().st_size
-        if size > MAX_DOCUMENT_BYTES:  # refused before it is read into memory
-            raise InputError(
-                f"{path}: {size} bytes; a YAML document katanad reads is at most "
-                f"{MAX_DOCUMENT_BYTES} bytes"
-            )
+        check_size(path.stat().st_size, str(path))  # before it is read into memory
         data = path.read_bytes()
     except OSError as exc:
         raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None

@@ -49,7 +49,7 @@ from katanad.campaign.lock import RobotLock
 from katanad.campaign.poses import plan_poses
 from katanad.campaign.runner import Campaign, Outcome, prepare_directory
 from katanad.errors import FaultError, InputError, KatanadError
-from katanad.interchange.yaml_input import MAX_DOCUMENT_BYTES, load_yaml
+from katanad.interchange.yaml_input import check_size, load_yaml
 from katanad.plan import Plan, validate
 from katanad.service.config import ServiceConfig
 from katanad.service.notify import Notifier
@@ -181,8 +181,7 @@ def _payload_text(query: zenoh.Query) -> str:
     if query.payload is None:
         return ""
     data = query.payload.to_bytes()
-    if len(data) > MAX_DOCUMENT_BYTES:  # refused before it is decoded, parsed or echoed
-        raise InputError(f"request: {len(data)} bytes; at most {MAX_DOCUMENT_BYTES} are read")
+    check_size(len(data), "request")
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError:
