@@ -403,8 +403,9 @@ class KatanaArm:
         return self._halted or self._halt_requested
 
     def _check_halt(self) -> None:
-        """Act on a requested halt: quick-stop (the bus may be gone: then the drives hold on
-        their own heartbeat-loss handling) and raise ``HaltedError``."""
+        """Act on a requested halt: quick-stop every joint and raise ``HaltedError`` (if the bus
+        itself has failed, the quick stop cannot reach the drives, and the next bus operation
+        reports that fault)."""
         if self._halt_requested:
             self._halted = True
             self._halt_and_raise(HaltedError(None, "halted on request; the arm holds"))
