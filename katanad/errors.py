@@ -1,6 +1,12 @@
-"""The two kinds of failure a user sees, and the exit codes DESIGN.md section 11 gives them."""
+"""The two kinds of failure a user sees, and their exit codes: 1 a fault, 2 bad input.
+
+The drivers below katanad have their own error tree (``katanad.drivers.errors``); ``exit_code``
+maps both onto the same two outcomes, so a caller catches ``REPORTED`` and never a driver class.
+"""
 
 from __future__ import annotations
+
+from katanad.drivers.errors import DriverError, DriverInputError
 
 EXIT_OK = 0
 EXIT_FAULT = 1
@@ -29,3 +35,15 @@ class FaultError(KatanadError):
     """A fault during work (hardware, connection, numerical failure)."""
 
     exit_code = EXIT_FAULT
+
+
+#: Every error reported to a user as a message rather than a traceback: katanad's and the drivers'.
+REPORTED: tuple[type[Exception], ...] = (KatanadError, DriverError)
+
+
+def exit_code(exc: BaseException) -> int:
+    """The exit code of a reported error: 2 for bad input (katanad's or a request a driver
+    refused), 1 for any fault."""
+    if isinstance(exc, KatanadError):
+        return exc.exit_code
+    return EXIT_BAD_INPUT if isinstance(exc, DriverInputError) else EXIT_FAULT

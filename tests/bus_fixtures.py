@@ -14,10 +14,10 @@ from pathlib import Path
 
 import pytest
 
-from drivers.emulator.arm import ArmEmulator
-from drivers.emulator.socketcand import SocketcandServer
-from drivers.emulator.truth import Truth
-from drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
+from katanad.drivers.emulator.arm import ArmEmulator
+from katanad.drivers.emulator.socketcand import SocketcandServer
+from katanad.drivers.emulator.truth import Truth
+from katanad.drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
 from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
 
 TRANSPORTS = ("virtual", "socketcand")

@@ -14,13 +14,13 @@ import numpy as np
 import yaml
 from tcp_cut import CutPoint
 
-from drivers.katana import cia402 as od
-from drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
-from drivers.katana.cia402 import ALL_NODES
-from drivers.katana.encoding import as_stored, link_records
-from drivers.katana.errors import Holds
+from katanad.drivers.katana import cia402 as od
+from katanad.drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
+from katanad.drivers.katana.cia402 import ALL_NODES
+from katanad.drivers.katana.encoding import as_stored, link_records
+from katanad.drivers.katana.errors import Holds
 from katanad.kinematics.model import N_PARAMETERS, NOMINAL, FloatArray
-from protocols.katana450 import eds_for_node
+from katanad.protocols.katana450 import eds_for_node
 
 #: One node's model: its five 0x2100 values, stamp and calibration id.
 NodeModel = tuple[tuple[float, ...], int, int]

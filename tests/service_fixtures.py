@@ -88,7 +88,10 @@ def start_service(
     zenoh_file: str | None = None,
     hardware: dict[str, Any] | None = None,
     connect: list[str] | None = None,
+    command: list[str] | None = None,
 ) -> Service:
+    """``katanad serve`` (``command``: how to run katanad, default this interpreter's) with a
+    config written for the test, up to READY=1."""
     port = free_port()
     endpoint = f"{scheme}/127.0.0.1:{port}"
     data = workdir / "data"
@@ -134,7 +137,7 @@ def start_service(
     log = workdir / "serve.log"
     with log.open("w") as out:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "katanad", "serve", "--config", str(config)],
+            [*(command or [sys.executable, "-m", "katanad"]), "serve", "--config", str(config)],
             stdout=out,
             stderr=subprocess.STDOUT,
             env=env,

@@ -9,10 +9,16 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pytest
 
-from drivers.katana import cia402 as co
-from drivers.katana.arm import ArmSettings, KatanaArm, StoredModel
-from drivers.katana.encoding import ENCODER_OFFSET, as_stored, counts_to_model, model_to_counts
-from drivers.katana.errors import (
+from katanad.drivers.errors import DriverInputError
+from katanad.drivers.katana import cia402 as co
+from katanad.drivers.katana.arm import ArmSettings, KatanaArm, StoredModel
+from katanad.drivers.katana.encoding import (
+    ENCODER_OFFSET,
+    as_stored,
+    counts_to_model,
+    model_to_counts,
+)
+from katanad.drivers.katana.errors import (
     BusError,
     EmergencyError,
     FollowingError,
@@ -21,7 +27,6 @@ from drivers.katana.errors import (
     NotHomedError,
     ParameterWriteError,
 )
-from katanad.errors import InputError
 from katanad.kinematics.model import NOMINAL, PAPER_TABLE2, parameters_from_mapping
 
 if TYPE_CHECKING:
@@ -207,7 +212,7 @@ def test_slow_nodes_still_answer(rig: Rig, arm: KatanaArm) -> None:
 
 
 def test_bad_velocity_is_refused(rig: Rig, arm: KatanaArm) -> None:
-    with pytest.raises(InputError, match="velocity"):
+    with pytest.raises(DriverInputError, match="velocity"):
         arm.move_to(TARGET, velocity_deg_s=0.0)
 
 

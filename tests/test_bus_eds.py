@@ -14,8 +14,8 @@ from canopen.objectdictionary import (
     ODVariable,
 )
 
-from drivers.katana import cia402 as co
-from protocols.katana450 import GRIPPER_EDS, JOINT_EDS, eds_for_node
+from katanad.drivers.katana import cia402 as co
+from katanad.protocols.katana450 import GRIPPER_EDS, JOINT_EDS, eds_for_node
 
 COMMON = {
     (0x1000, 0): (UNSIGNED32, "ro"),

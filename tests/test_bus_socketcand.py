@@ -14,7 +14,7 @@ from can.interfaces.socketcand.socketcand import (
     convert_can_message_to_ascii_message,
 )
 
-from drivers.emulator.socketcand import SocketcandServer, format_frame, parse_send
+from katanad.drivers.emulator.socketcand import SocketcandServer, format_frame, parse_send
 
 
 @pytest.mark.parametrize(

@@ -19,11 +19,11 @@ import pytest
 from canopen.objectdictionary import ODArray, ODRecord, ODVariable
 from canopen_monitor.parse.eds import load_eds_file
 
-from drivers.emulator.arm import ArmEmulator
-from drivers.katana import cia402 as co
-from drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
-from drivers.katana.errors import FollowingError
-from protocols.katana450 import GRIPPER_EDS, JOINT_EDS
+from katanad.drivers.emulator.arm import ArmEmulator
+from katanad.drivers.katana import cia402 as co
+from katanad.drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
+from katanad.drivers.katana.errors import FollowingError
+from katanad.protocols.katana450 import GRIPPER_EDS, JOINT_EDS
 
 BIN = Path(sys.executable).parent
 EDS_FILES = pytest.mark.parametrize("path", [JOINT_EDS, GRIPPER_EDS], ids=["joint", "gripper"])

@@ -12,15 +12,16 @@ import canopen
 import numpy as np
 import pytest
 
-from drivers.emulator.arm import ArmEmulator
-from drivers.emulator.truth import Truth, load_truth
-from drivers.katana import cia402 as co
-from drivers.katana.encoding import COUNTS_PER_DEG, counts_to_model
 from katanad.campaign.hardware import emulator_truth
+from katanad.drivers.emulator.arm import ArmEmulator
+from katanad.drivers.emulator.truth import Truth, load_truth
+from katanad.drivers.errors import DriverInputError
+from katanad.drivers.katana import cia402 as co
+from katanad.drivers.katana.encoding import COUNTS_PER_DEG, counts_to_model
 from katanad.errors import InputError
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import INDEX, NOMINAL, PAPER_TABLE2, parameters_from_mapping
-from protocols.katana450 import JOINT_EDS
+from katanad.protocols.katana450 import JOINT_EDS
 
 if TYPE_CHECKING:
     from bus_fixtures import Rig, RigFactory
@@ -162,7 +163,7 @@ def test_drive_clips_targets_and_refuses_unsupported_modes(rig: Rig) -> None:
 
 def test_corrupt_memory_file_is_named(tmp_path: Path) -> None:
     (tmp_path / "katana-nvm.json").write_text("{not json")
-    with pytest.raises(InputError, match=r"katana-nvm\.json"):
+    with pytest.raises(DriverInputError, match=r"katana-nvm\.json"):
         ArmEmulator(f"katanad-test-corrupt-{tmp_path.name}", state_dir=tmp_path)
 
 

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from drivers.emulator.motion import Brake, Clock, Trapezoid, hold
+from katanad.drivers.emulator.motion import Brake, Clock, Trapezoid, hold
 
 
 def test_trapezoid_reaches_velocity_cruises_and_stops() -> None:

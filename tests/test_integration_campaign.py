@@ -20,9 +20,9 @@ import yaml
 from cli import run_katanad
 from emulator_process import emulator_process
 
-from drivers.emulator.truth import load_truth
 from katanad.campaign.hardware import connect
 from katanad.campaign.verify import verification_targets, verify
+from katanad.drivers.emulator.truth import load_truth
 from katanad.plan import validate
 from katanad.recording.reader import read_recording
 

@@ -19,12 +19,12 @@ import yaml
 from campaign_plans import TRUTH, small_plan
 from cli import run_katanad
 
-from drivers.emulator.arm import ArmEmulator
-from drivers.emulator.truth import load_truth
-from drivers.katana.arm import BusConfig, KatanaArm
 from katanad.campaign.hardware import Hardware, connect
 from katanad.campaign.lock import RobotLock
 from katanad.campaign.runner import Campaign, Outcome
+from katanad.drivers.emulator.arm import ArmEmulator
+from katanad.drivers.emulator.truth import load_truth
+from katanad.drivers.katana.arm import BusConfig, KatanaArm
 from katanad.plan import Plan
 from katanad.recording.reader import read_recording
 
@@ -188,7 +188,7 @@ def test_restart_between_write_and_store_keeps_the_old_set(tmp_path: Path) -> No
 
 
 def _records(params: np.ndarray) -> dict[int, tuple[float, ...]]:
-    from drivers.katana.encoding import link_records
+    from katanad.drivers.katana.encoding import link_records
 
     return link_records(params)
 

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 from campaign_plans import small_plan
 
-from drivers.katana.cia402 import Status
 from katanad.campaign.hardware import Hardware, connect
 from katanad.campaign.runner import Campaign
+from katanad.drivers.katana.cia402 import Status
 from katanad.recording.reader import read_recording
 
 pytestmark = pytest.mark.soak

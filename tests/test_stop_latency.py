@@ -23,9 +23,9 @@ import pytest
 import yaml
 from campaign_plans import TRUTH, small_plan
 
-from drivers.tracker import FrameSource, TrackerFrame
 from katanad.campaign.hardware import Hardware, connect
 from katanad.campaign.runner import Campaign, Outcome
+from katanad.drivers.tracker import FrameSource, TrackerFrame
 from katanad.plan import Plan
 from katanad.recording.reader import read_recording
 from katanad.telemetry import CampaignTelemetry

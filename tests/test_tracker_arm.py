@@ -7,13 +7,13 @@ import uuid
 
 import numpy as np
 
-from drivers.emulator.arm import ArmEmulator
-from drivers.emulator.tracker import TrackerEmulator, TrackerEmulatorConfig
-from drivers.emulator.truth import Truth
-from drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
-from drivers.tracker.ndi_client import NdiClient
-from drivers.tracker.sampling import SamplingCriteria, sample_pose
-from drivers.tracker.transform import PAPER_BASE
+from katanad.drivers.emulator.arm import ArmEmulator
+from katanad.drivers.emulator.tracker import TrackerEmulator, TrackerEmulatorConfig
+from katanad.drivers.emulator.truth import Truth
+from katanad.drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
+from katanad.drivers.tracker.ndi_client import NdiClient
+from katanad.drivers.tracker.sampling import SamplingCriteria, sample_pose
+from katanad.drivers.tracker.transform import PAPER_BASE
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import NOMINAL, PAPER_TABLE2, parameters_from_mapping
 

@@ -12,14 +12,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers.tracker.errors import (
+from katanad.drivers.tracker.errors import (
     CrcError,
     NdiReplyError,
     TrackerProtocolError,
     TruncatedFrameError,
 )
-from drivers.tracker.markers import MarkerFrame, decode_marker_line, encode_marker_line
-from drivers.tracker.ndi import (
+from katanad.drivers.tracker.markers import MarkerFrame, decode_marker_line, encode_marker_line
+from katanad.drivers.tracker.ndi import (
     BX_NOT_NORMALLY_REPORTED,
     BX_TRANSFORMS,
     HANDLE_DISABLED,

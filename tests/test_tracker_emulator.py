@@ -11,16 +11,20 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import pytest
 
-from drivers.emulator.tracker import KinematicPoseSource, TrackerEmulator, TrackerEmulatorConfig
-from drivers.tracker.connection import Connection
-from drivers.tracker.errors import (
+from katanad.drivers.emulator.tracker import (
+    KinematicPoseSource,
+    TrackerEmulator,
+    TrackerEmulatorConfig,
+)
+from katanad.drivers.tracker.connection import Connection
+from katanad.drivers.tracker.errors import (
     InsufficientFramesError,
     NdiReplyError,
     TrackerConnectionError,
     TrackerTimeoutError,
 )
-from drivers.tracker.marker_client import MarkerStreamClient
-from drivers.tracker.ndi import (
+from katanad.drivers.tracker.marker_client import MarkerStreamClient
+from katanad.drivers.tracker.ndi import (
     BX_MAGIC,
     HANDLE_VALID,
     bx_body_length,
@@ -29,9 +33,9 @@ from drivers.tracker.ndi import (
     decode_reply,
     encode_command,
 )
-from drivers.tracker.ndi_client import NdiClient
-from drivers.tracker.sampling import SamplingCriteria, sample_pose
-from drivers.tracker.transform import PAPER_BASE, tracker_to_base
+from katanad.drivers.tracker.ndi_client import NdiClient
+from katanad.drivers.tracker.sampling import SamplingCriteria, sample_pose
+from katanad.drivers.tracker.transform import PAPER_BASE, tracker_to_base
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
 

@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from drivers.tracker.errors import FitResidualError, MarkerMissingError
-from drivers.tracker.rigid import (
+from katanad.drivers.tracker.errors import FitResidualError, MarkerMissingError
+from katanad.drivers.tracker.rigid import (
     DEFAULT_GEOMETRY,
     MarkerGeometry,
     fit_rigid_body,
     fit_tool_pose,
     kabsch,
 )
-from drivers.tracker.transform import (
+from katanad.drivers.tracker.transform import (
     PAPER_BASE,
     BaseTransform,
     base_to_tracker,

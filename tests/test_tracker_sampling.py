@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from drivers.tracker.errors import InsufficientFramesError, TrackerTimeoutError
-from drivers.tracker.measurement import TrackerFrame
-from drivers.tracker.sampling import (
+from katanad.drivers.tracker.errors import InsufficientFramesError, TrackerTimeoutError
+from katanad.drivers.tracker.measurement import TrackerFrame
+from katanad.drivers.tracker.sampling import (
     SamplingCriteria,
     collect_frames,
     sample_pose,
     summarise_frames,
 )
-from drivers.tracker.transform import IDENTITY_BASE, PAPER_BASE
+from katanad.drivers.tracker.transform import IDENTITY_BASE, PAPER_BASE
 
 TOOL_TRACKER = np.array([384.0, -145.0, 348.8])
 TOOL_ROTATION = Rotation.from_euler("x", 90, degrees=True).as_matrix()

@@ -28,7 +28,7 @@ from model_write import (
 )
 from tcp_cut import CuttableLink
 
-from drivers.katana.errors import ArmSet, arm_set
+from katanad.drivers.katana.errors import ArmSet, arm_set
 from katanad.kinematics.model import parameters_from_mapping
 from katanad.recording.reader import read_recording
 

@@ -30,10 +30,10 @@ from model_write import (
 )
 from tcp_cut import CuttableLink
 
-from drivers.emulator.arm import ArmEmulator
-from drivers.katana import cia402 as od
-from drivers.katana.arm import BusConfig, KatanaArm
-from drivers.katana.errors import ArmSet, Holds, ParameterWriteError
+from katanad.drivers.emulator.arm import ArmEmulator
+from katanad.drivers.katana import cia402 as od
+from katanad.drivers.katana.arm import BusConfig, KatanaArm
+from katanad.drivers.katana.errors import ArmSet, Holds, ParameterWriteError
 
 STAMP = 1_800_000_000
 

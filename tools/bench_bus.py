@@ -27,12 +27,12 @@ import can
 import canopen
 import numpy as np
 
-from drivers.emulator.arm import ArmEmulator
-from drivers.emulator.socketcand import SocketcandServer
-from drivers.katana import cia402 as co
-from drivers.katana.arm import BusConfig, KatanaArm
+from katanad.drivers.emulator.arm import ArmEmulator
+from katanad.drivers.emulator.socketcand import SocketcandServer
+from katanad.drivers.katana import cia402 as co
+from katanad.drivers.katana.arm import BusConfig, KatanaArm
 from katanad.kinematics.model import NOMINAL
-from protocols.katana450 import JOINT_EDS
+from katanad.protocols.katana450 import JOINT_EDS
 
 
 def _median_ms(fn: Callable[[], object], repeat: int) -> tuple[float, float, float]:

@@ -45,9 +45,9 @@ import yaml
 from bench_timing import Table, Timing
 from can.broadcastmanager import ThreadBasedCyclicSendTask
 
-from drivers.emulator.tracker import TrackerEmulator
 from katanad.campaign.hardware import Hardware, connect
 from katanad.campaign.runner import Campaign
+from katanad.drivers.emulator.tracker import TrackerEmulator
 from katanad.interchange.csv import write_measurements
 from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
 from katanad.plan import Plan, validate
@@ -258,11 +258,11 @@ def _maybe_counting(enabled: bool, channel: str) -> Iterator[FrameCounter | None
 def serve_emulators(doc: dict[str, Any]) -> None:
     """The arm emulator (over socketcand) and the tracker emulator at the speed-0 frame rate, as
     the in-process campaign has them, until stdin closes; prints ``ready CAN_PORT TRACKER_PORT``."""
-    from drivers.emulator.arm import ArmEmulator
-    from drivers.emulator.socketcand import SocketcandServer
-    from drivers.emulator.tracker import TrackerEmulatorConfig, frame_rate_for
-    from drivers.emulator.truth import load_truth
     from katanad.campaign.hardware import base_transform, marker_geometry
+    from katanad.drivers.emulator.arm import ArmEmulator
+    from katanad.drivers.emulator.socketcand import SocketcandServer
+    from katanad.drivers.emulator.tracker import TrackerEmulatorConfig, frame_rate_for
+    from katanad.drivers.emulator.truth import load_truth
 
     plan = validate(doc)
     channel = f"katanad-bench-{os.getpid()}"

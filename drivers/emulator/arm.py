@@ -31,11 +31,14 @@ from canopen.objectdictionary import ODVariable
 from canopen.pdo import PdoMap
 from canopen.sdo.exceptions import SdoAbortedError
 
-from drivers.emulator.motion import Brake, Clock, Trapezoid, hold
-from drivers.emulator.truth import Truth
-from drivers.katana import cia402 as co
-from drivers.katana.cia402 import ALL_NODES, JOINT_NODES, Control, Status
-from drivers.katana.encoding import (
+from katanad.kinematics.forward import DEG, forward_kinematics, linearise
+from katanad.kinematics.model import INDEX, NOMINAL, FloatArray
+
+from ...protocols.katana450 import eds_for_node
+from ..errors import DriverInputError
+from ..katana import cia402 as co
+from ..katana.cia402 import ALL_NODES, JOINT_NODES, Control, Status
+from ..katana.encoding import (
     COUNTS_PER_DEG,
     ENCODER_OFFSET,
     SOFT_LIMITS_COUNTS,
@@ -43,10 +46,8 @@ from drivers.katana.encoding import (
     link_records,
     model_to_counts_exact,
 )
-from katanad.errors import InputError
-from katanad.kinematics.forward import DEG, forward_kinematics, linearise
-from katanad.kinematics.model import INDEX, NOMINAL, FloatArray
-from protocols.katana450 import eds_for_node
+from .motion import Brake, Clock, Trapezoid, hold
+from .truth import Truth
 
 _P = ParamSpec("_P")
 _R = TypeVar("_R")
@@ -150,9 +151,11 @@ class NonVolatileMemory:
             try:
                 self._data = json.loads(self.path.read_text())
             except (OSError, ValueError) as exc:
-                raise InputError(f"{self.path}: unreadable non-volatile memory: {exc}") from exc
+                raise DriverInputError(
+                    f"{self.path}: unreadable non-volatile memory: {exc}"
+                ) from exc
             if not isinstance(self._data, dict):
-                raise InputError(f"{self.path}: non-volatile memory must be a JSON object")
+                raise DriverInputError(f"{self.path}: non-volatile memory must be a JSON object")
 
     def load(self, node_id: int) -> dict[str, float | int]:
         return dict(self._data.get(str(node_id), {}))

@@ -24,9 +24,12 @@ from typing import Protocol, Self
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from drivers.tracker.errors import CrcError, RigidFitError, TrackerProtocolError
-from drivers.tracker.markers import MarkerFrame, encode_marker_line
-from drivers.tracker.ndi import (
+from katanad.kinematics.forward import forward_kinematics
+from katanad.kinematics.model import N_JOINTS, NOMINAL, FloatArray
+
+from ..tracker.errors import CrcError, RigidFitError, TrackerProtocolError
+from ..tracker.markers import MarkerFrame, encode_marker_line
+from ..tracker.ndi import (
     HANDLE_DISABLED,
     HANDLE_MISSING,
     HANDLE_VALID,
@@ -48,20 +51,18 @@ from drivers.tracker.ndi import (
     encode_reply,
     parse_bx_options,
 )
-from drivers.tracker.rigid import (
+from ..tracker.rigid import (
     DEFAULT_GEOMETRY,
     DEFAULT_MAX_RMS_MM,
     MarkerGeometry,
     fit_tool_pose,
 )
-from drivers.tracker.transform import (
+from ..tracker.transform import (
     PAPER_BASE,
     BaseTransform,
     base_to_tracker,
     rotation_to_tracker,
 )
-from katanad.kinematics.forward import forward_kinematics
-from katanad.kinematics.model import N_JOINTS, NOMINAL, FloatArray
 
 LOOPBACK = "127.0.0.1"
 #: A real optical tracker's frame rate, and the one an instant (speed 0) emulator serves: as

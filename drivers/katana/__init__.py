@@ -1,5 +1,5 @@
 """The Katana 450 motor-bus client (CANopen over python-can); see ``drivers.katana.arm``."""
 
-from drivers.katana.arm import ArmSettings, BusConfig, JointState, KatanaArm, StoredModel
+from .arm import ArmSettings, BusConfig, JointState, KatanaArm, StoredModel
 
 __all__ = ["ArmSettings", "BusConfig", "JointState", "KatanaArm", "StoredModel"]

@@ -32,9 +32,13 @@ from canopen.pdo import PdoMap
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 from numpy.typing import NDArray
 
-from drivers.katana import cia402 as od
-from drivers.katana.cia402 import ALL_NODES, JOINT_NODES, Control, Status
-from drivers.katana.encoding import (
+from katanad.kinematics.model import JOINT_LIMITS, N_JOINTS, FloatArray
+
+from ...protocols.katana450 import eds_for_node
+from ..errors import DriverInputError
+from . import cia402 as od
+from .cia402 import ALL_NODES, JOINT_NODES, Control, Status
+from .encoding import (
     COUNTS_PER_DEG,
     SOFT_LIMITS_COUNTS,
     IntArray,
@@ -43,7 +47,7 @@ from drivers.katana.encoding import (
     model_to_counts,
     params_from_records,
 )
-from drivers.katana.errors import (
+from .errors import (
     BootError,
     BusError,
     EmergencyError,
@@ -58,9 +62,6 @@ from drivers.katana.errors import (
     WriteOutcome,
     nodes_text,
 )
-from katanad.errors import InputError
-from katanad.kinematics.model import JOINT_LIMITS, N_JOINTS, FloatArray
-from protocols.katana450 import eds_for_node
 
 PRODUCT_CODE = 450
 _NMT_RESET_COMMUNICATION = 0x82
@@ -420,7 +421,7 @@ class KatanaArm:
         """``q_deg`` as a (5,) array if every joint is inside the software limits."""
         q = np.asarray(q_deg, dtype=float)
         if q.shape != (N_JOINTS,) or not np.all(np.isfinite(q)):
-            raise InputError(f"a target is {N_JOINTS} finite joint angles, got {q_deg!r}")
+            raise DriverInputError(f"a target is {N_JOINTS} finite joint angles, got {q_deg!r}")
         outside = (q < JOINT_LIMITS[:, 0]) | (q > JOINT_LIMITS[:, 1])
         if np.any(outside):
             j = int(np.argmax(outside))
@@ -441,7 +442,7 @@ class KatanaArm:
         q = self.check_limits(q_deg)
         speed = self.settings.velocity_deg_s if velocity_deg_s is None else velocity_deg_s
         if not speed > 0:
-            raise InputError(f"velocity must be > 0 deg/s, got {speed}")
+            raise DriverInputError(f"velocity must be > 0 deg/s, got {speed}")
         if self.halted:
             raise HaltedError(None, "the arm was halted; recover() before moving again")
         self.check()

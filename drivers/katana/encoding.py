@@ -13,8 +13,9 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.katana.cia402 import ALL_NODES
 from katanad.kinematics.model import JOINT_LIMITS, LINKS, N_PARAMETERS, FloatArray
+
+from .cia402 import ALL_NODES
 
 IntArray = NDArray[np.int64]
 

@@ -7,7 +7,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from enum import Enum
 
-from katanad.errors import FaultError, InputError
+from ..errors import DeviceError, DriverInputError
 
 
 def _where(node: int | None) -> str:
@@ -16,7 +16,7 @@ def _where(node: int | None) -> str:
     return "gripper (node 6)" if node == 6 else f"joint {node} (node {node})"
 
 
-class BusError(FaultError):
+class BusError(DeviceError):
     """A fault of the motor bus or of one node on it; ``node`` is None for the bus as a whole."""
 
     def __init__(self, node: int | None, message: str, where: str | None = None) -> None:
@@ -174,7 +174,7 @@ class ParameterWriteError(BusError):
         self.outcome = outcome
 
 
-class LimitError(InputError):
+class LimitError(DriverInputError):
     """A target outside the joints' software limits; refused before anything moved."""
 
     def __init__(self, joint: int, value_deg: float, lower: float, upper: float) -> None:

@@ -6,7 +6,7 @@ Typical use::
         sample = sample_pose(tracker, PAPER_BASE, SamplingCriteria(frames=50))
 """
 
-from drivers.tracker.errors import (
+from .errors import (
     ConnectionLostError,
     CrcError,
     FitResidualError,
@@ -20,12 +20,12 @@ from drivers.tracker.errors import (
     TrackerTimeoutError,
     TruncatedFrameError,
 )
-from drivers.tracker.marker_client import MarkerStreamClient, frame_from_markers
-from drivers.tracker.markers import MarkerFrame
-from drivers.tracker.measurement import FrameSource, TrackerFrame
-from drivers.tracker.ndi import DEFAULT_PORT
-from drivers.tracker.ndi_client import NdiClient
-from drivers.tracker.rigid import (
+from .marker_client import MarkerStreamClient, frame_from_markers
+from .markers import MarkerFrame
+from .measurement import FrameSource, TrackerFrame
+from .ndi import DEFAULT_PORT
+from .ndi_client import NdiClient
+from .rigid import (
     DEFAULT_GEOMETRY,
     DEFAULT_MAX_RMS_MM,
     MarkerGeometry,
@@ -33,14 +33,14 @@ from drivers.tracker.rigid import (
     fit_rigid_body,
     fit_tool_pose,
 )
-from drivers.tracker.sampling import (
+from .sampling import (
     PoseSample,
     SamplingCriteria,
     collect_frames,
     sample_pose,
     summarise_frames,
 )
-from drivers.tracker.transform import (
+from .transform import (
     IDENTITY_BASE,
     PAPER_BASE,
     BaseTransform,

@@ -16,7 +16,7 @@ from collections.abc import Callable
 from types import TracebackType
 from typing import Self, TypeVar
 
-from drivers.tracker.errors import (
+from .errors import (
     ConnectionLostError,
     TrackerConnectionError,
     TrackerError,

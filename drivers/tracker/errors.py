@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from katanad.errors import FaultError
+from ..errors import DeviceError
 
 
-class TrackerError(FaultError):
+class TrackerError(DeviceError):
     """Any tracker fault."""
 
 

@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
-from drivers.tracker.connection import ReconnectingClient
-from drivers.tracker.errors import RigidFitError
-from drivers.tracker.markers import (
+from .connection import ReconnectingClient
+from .errors import RigidFitError
+from .markers import (
     MAX_LINE_BYTES,
     SUBSCRIBE_LINE,
     MarkerFrame,
     decode_marker_line,
 )
-from drivers.tracker.measurement import TrackerFrame
-from drivers.tracker.ndi import DEFAULT_PORT
-from drivers.tracker.rigid import (
+from .measurement import TrackerFrame
+from .ndi import DEFAULT_PORT
+from .rigid import (
     DEFAULT_GEOMETRY,
     DEFAULT_MAX_RMS_MM,
     MarkerGeometry,

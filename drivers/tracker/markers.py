@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.tracker.errors import TrackerProtocolError
-from katanad.kinematics.model import FloatArray
+from ..arrays import FloatArray
+from .errors import TrackerProtocolError
 
 #: The line a client sends first; a server that speaks only this protocol may ignore it.
 SUBSCRIBE_LINE = b'{"subscribe": "markers"}\n'

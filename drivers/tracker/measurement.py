@@ -7,7 +7,7 @@ from typing import Protocol
 
 import numpy as np
 
-from katanad.kinematics.model import FloatArray
+from ..arrays import FloatArray
 
 
 def _nan(*shape: int) -> FloatArray:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
-from drivers.tracker.errors import (
+from .errors import (
     CrcError,
     NdiReplyError,
     TrackerProtocolError,

@@ -10,10 +10,11 @@ import time
 
 import numpy as np
 
-from drivers.tracker.connection import ReconnectingClient
-from drivers.tracker.errors import TrackerError, TrackerTimeoutError
-from drivers.tracker.measurement import TrackerFrame
-from drivers.tracker.ndi import (
+from ..arrays import FloatArray
+from .connection import ReconnectingClient
+from .errors import TrackerError, TrackerTimeoutError
+from .measurement import TrackerFrame
+from .ndi import (
     BX_HEADER_SIZE,
     BX_MAGIC,
     BX_NOT_NORMALLY_REPORTED,
@@ -32,7 +33,6 @@ from drivers.tracker.ndi import (
     decode_reply,
     encode_command,
 )
-from katanad.kinematics.model import FloatArray
 
 _MAX_ASCII_REPLY = 4096
 

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.tracker.errors import FitResidualError, MarkerMissingError
-from katanad.kinematics.model import FloatArray
+from ..arrays import FloatArray
+from .errors import FitResidualError, MarkerMissingError
 
 #: Residual above which a fit is rejected by default: ten times the default tracker noise.
 DEFAULT_MAX_RMS_MM = 0.1

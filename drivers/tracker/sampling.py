@@ -16,14 +16,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from drivers.tracker.errors import (
+from ..arrays import FloatArray
+from .errors import (
     InsufficientFramesError,
     TrackerTimeoutError,
 )
-from drivers.tracker.measurement import FrameSource, TrackerFrame
-from drivers.tracker.rigid import DEFAULT_MAX_RMS_MM
-from drivers.tracker.transform import BaseTransform, rotation_to_base, tracker_to_base
-from katanad.kinematics.model import FloatArray
+from .measurement import FrameSource, TrackerFrame
+from .rigid import DEFAULT_MAX_RMS_MM
+from .transform import BaseTransform, rotation_to_base, tracker_to_base
 
 
 @dataclass(frozen=True)

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drivers.tracker.rigid import kabsch
-from katanad.kinematics.model import FloatArray
+from ..arrays import FloatArray
+from .rigid import kabsch
 
 
 def _frozen(values: FloatArray, shape: tuple[int, ...], what: str) -> FloatArray:

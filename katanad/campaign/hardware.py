@@ -19,9 +19,11 @@ from typing import Any
 
 import numpy as np
 
-from drivers.emulator.truth import Truth, load_truth
-from drivers.katana.arm import ArmSettings, BusConfig, JointState, KatanaArm
-from drivers.tracker import (
+from katanad.calibration.problem import rotation_vector_matrix
+from katanad.campaign.stop import StopRequested, pause
+from katanad.drivers.emulator.truth import Truth, load_truth
+from katanad.drivers.katana.arm import ArmSettings, BusConfig, JointState, KatanaArm
+from katanad.drivers.tracker import (
     DEFAULT_GEOMETRY,
     BaseTransform,
     FrameSource,
@@ -29,8 +31,6 @@ from drivers.tracker import (
     MarkerStreamClient,
     NdiClient,
 )
-from katanad.calibration.problem import rotation_vector_matrix
-from katanad.campaign.stop import StopRequested, pause
 from katanad.errors import FaultError
 from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
 from katanad.plan import Plan
@@ -121,8 +121,8 @@ def connect(plan: Plan) -> Iterator[Hardware]:
         bus, tracker = plan["bus"], plan["tracker"]
         emulator = emulated = None
         if bus["kind"] == "emulator":
-            from drivers.emulator.arm import ArmEmulator
-            from drivers.emulator.tracker import (
+            from katanad.drivers.emulator.arm import ArmEmulator
+            from katanad.drivers.emulator.tracker import (
                 TrackerEmulator,
                 TrackerEmulatorConfig,
                 frame_rate_for,

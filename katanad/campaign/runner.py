@@ -33,15 +33,22 @@ import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
 
-from drivers.katana.arm import JointState, KatanaArm
-from drivers.katana.errors import (
+from katanad import __version__
+from katanad.calibration.identify import CalibrationResult, Options, identify
+from katanad.campaign.hardware import Hardware, connect, settle
+from katanad.campaign.lock import RobotLock
+from katanad.campaign.poses import PosePlan, candidate_names, plan_poses
+from katanad.campaign.stop import StopRequested
+from katanad.campaign.verify import Verification, verification_targets, verify
+from katanad.drivers.katana.arm import JointState, KatanaArm
+from katanad.drivers.katana.errors import (
     BusError,
     FollowingError,
     HaltedError,
     ParameterWriteError,
     WriteOutcome,
 )
-from drivers.tracker import (
+from katanad.drivers.tracker import (
     InsufficientFramesError,
     PoseSample,
     SamplingCriteria,
@@ -51,14 +58,7 @@ from drivers.tracker import (
     collect_frames,
     summarise_frames,
 )
-from katanad import __version__
-from katanad.calibration.identify import CalibrationResult, Options, identify
-from katanad.campaign.hardware import Hardware, connect, settle
-from katanad.campaign.lock import RobotLock
-from katanad.campaign.poses import PosePlan, candidate_names, plan_poses
-from katanad.campaign.stop import StopRequested
-from katanad.campaign.verify import Verification, verification_targets, verify
-from katanad.errors import InputError, KatanadError
+from katanad.errors import REPORTED, InputError
 from katanad.interchange.params import check_writable, read_parameters, write_parameters
 from katanad.interchange.yaml_input import read_yaml
 from katanad.kinematics.forward import euler_zxz
@@ -230,7 +230,7 @@ class Campaign:
                 self._hold(hw.arm)
                 outcome.message = str(exc)
                 self._event(rec, "interrupted", f"{exc}; the arm holds; resume to continue")
-            except KatanadError as exc:  # e.g. too few poses left to calibrate
+            except REPORTED as exc:  # e.g. too few poses left to calibrate, a target refused
                 self._hold(hw.arm)
                 outcome.status, outcome.message = "failed", str(exc)
                 self._event(rec, "failed", str(exc))

@@ -10,10 +10,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.tracker import InsufficientFramesError, PoseSample, SamplingCriteria, sample_pose
 from katanad.campaign.hardware import Hardware, settle
 from katanad.campaign.poses import motion_of
 from katanad.campaign.stop import StopRequested
+from katanad.drivers.tracker import (
+    InsufficientFramesError,
+    PoseSample,
+    SamplingCriteria,
+    sample_pose,
+)
 from katanad.errors import FaultError
 from katanad.kinematics.inverse import inverse_kinematics
 from katanad.kinematics.model import FloatArray

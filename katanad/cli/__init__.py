@@ -1,7 +1,8 @@
 """``katanad`` command line: one module per sub-command, each with ``register(subparsers)``.
 
-The CLI is thin: it parses arguments, calls the library, prints. Every ``KatanadError`` becomes a
-one-line message on stderr and its exit code (2 bad input, 1 fault), never a traceback.
+The CLI is thin: it parses arguments, calls the library, prints. Every reported error
+(``katanad.errors.REPORTED``: katanad's and the drivers') becomes a one-line message on stderr and
+its exit code (2 bad input, 1 fault), never a traceback.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from collections.abc import Callable, Sequence
 from types import ModuleType
 
 import katanad
-from katanad.errors import EXIT_BAD_INPUT, EXIT_FAULT, KatanadError
+from katanad.errors import EXIT_BAD_INPUT, EXIT_FAULT, REPORTED, exit_code
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -50,9 +51,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     handler: Handler = args.handler
     try:
         return handler(args)
-    except KatanadError as exc:
+    except REPORTED as exc:
         print(f"katanad {args.command}: {exc}", file=sys.stderr)
-        return exc.exit_code
+        return exit_code(exc)
     except BrokenPipeError as exc:
         if not _stdout_closed():  # a socket (a bus, a tracker), not the terminal's pipe
             return _internal_error(args.command, exc)

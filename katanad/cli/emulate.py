@@ -16,10 +16,10 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from drivers.emulator.arm import ArmEmulator
-from drivers.emulator.socketcand import SocketcandServer
-from drivers.emulator.tracker import TrackerEmulator, TrackerEmulatorConfig, frame_rate_for
 from katanad.campaign.hardware import emulator_truth
+from katanad.drivers.emulator.arm import ArmEmulator
+from katanad.drivers.emulator.socketcand import SocketcandServer
+from katanad.drivers.emulator.tracker import TrackerEmulator, TrackerEmulatorConfig, frame_rate_for
 from katanad.errors import EXIT_OK, FaultError, InputError
 
 DEFAULT_CAN_PORT = 29536  # socketcand's own default

@@ -26,10 +26,10 @@ from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
 
-from drivers.katana.arm import KatanaArm, StoredModel
-from drivers.katana.errors import ParameterWriteError
 from katanad.campaign.hardware import arm_settings, bus_config
 from katanad.campaign.lock import RobotLock
+from katanad.drivers.katana.arm import KatanaArm, StoredModel
+from katanad.drivers.katana.errors import ParameterWriteError
 from katanad.errors import EXIT_FAULT, EXIT_OK, InputError
 from katanad.interchange.params import check_writable, read_parameters, write_parameters
 from katanad.kinematics.model import PARAMETER_NAMES

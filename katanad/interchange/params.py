@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from drivers.katana.encoding import REAL32_MAX
+from katanad.drivers.katana.encoding import REAL32_MAX
 from katanad.errors import InputError
 from katanad.interchange.yaml_input import read_yaml
 from katanad.kinematics.model import (

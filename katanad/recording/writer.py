@@ -42,7 +42,11 @@ TOPICS: Mapping[str, str] = {
 
 def schema_text(name: str) -> str:
     """The JSON Schema of a channel or payload, from ``protocols/schemas``."""
-    return resources.files("protocols.schemas").joinpath(f"{name}.json").read_text(encoding="utf-8")
+    return (
+        resources.files("katanad.protocols.schemas")
+        .joinpath(f"{name}.json")
+        .read_text(encoding="utf-8")
+    )
 
 
 class CampaignRecorder:

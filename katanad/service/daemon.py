@@ -39,16 +39,16 @@ import can
 import numpy as np
 import zenoh
 
-from drivers.katana.arm import JointState, KatanaArm
-from drivers.katana.cia402 import Status
-from drivers.katana.errors import BusError
-from drivers.tracker import TrackerError, TrackerFrame
 from katanad import __version__
 from katanad.campaign.hardware import Hardware, arm_settings, connect
 from katanad.campaign.lock import RobotLock
 from katanad.campaign.poses import plan_poses
 from katanad.campaign.runner import Campaign, Outcome, prepare_directory
-from katanad.errors import FaultError, InputError, KatanadError
+from katanad.drivers.katana.arm import JointState, KatanaArm
+from katanad.drivers.katana.cia402 import Status
+from katanad.drivers.katana.errors import BusError
+from katanad.drivers.tracker import TrackerError, TrackerFrame
+from katanad.errors import REPORTED, FaultError, InputError, exit_code
 from katanad.interchange.yaml_input import check_size, load_yaml
 from katanad.plan import Plan, validate
 from katanad.service.config import ServiceConfig
@@ -413,8 +413,8 @@ class Service:
                     continue
                 try:
                     payload = handlers[name](query)
-                except KatanadError as exc:
-                    payload = {"ok": False, "error": str(exc), "exit_code": exc.exit_code}
+                except REPORTED as exc:
+                    payload = {"ok": False, "error": str(exc), "exit_code": exit_code(exc)}
                 except Exception as exc:  # a bug must not take the service down mid-campaign
                     log.exception("%s query failed", name)
                     payload = {"ok": False, "error": f"internal error: {exc!r}", "exit_code": 1}
@@ -660,7 +660,7 @@ class Service:
             )
             try:
                 running.outcome = campaign.run(hardware=hw)
-            except KatanadError as exc:
+            except REPORTED as exc:
                 running.error = str(exc)
             except Exception as exc:
                 log.exception("campaign %s crashed", campaign.campaign_id)

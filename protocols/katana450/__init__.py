@@ -1,10 +1,15 @@
-"""The Katana 450 motor bus as data: the EDS files both the driver and the emulator load."""
+"""The Katana 450 motor bus as data: the EDS files both the driver and the emulator load.
+
+They are package data, found through ``importlib.resources`` wherever the package is installed.
+A wheel installs unpacked, so each is an ordinary file whose path canopen can open.
+"""
 
 from __future__ import annotations
 
+from importlib import resources
 from pathlib import Path
 
-_HERE = Path(__file__).resolve().parent
+_HERE = Path(str(resources.files(__name__)))
 
 #: Object dictionary of the five joint controllers (nodes 1-5).
 JOINT_EDS: Path = _HERE / "katana450-joint.eds"
