@@ -15,9 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from katanad.arm.coding import link_records
 from katanad.drivers.katana import cia402 as od
 from katanad.drivers.katana.cia402 import ALL_NODES
-from katanad.drivers.katana.encoding import link_records
 from katanad.kinematics.model import NOMINAL
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -14,10 +14,10 @@ import numpy as np
 import yaml
 from tcp_cut import CutPoint
 
+from katanad.arm.coding import as_stored, link_records
 from katanad.drivers.katana import cia402 as od
 from katanad.drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
 from katanad.drivers.katana.cia402 import ALL_NODES
-from katanad.drivers.katana.encoding import as_stored, link_records
 from katanad.drivers.katana.errors import Holds
 from katanad.kinematics.model import N_PARAMETERS, NOMINAL, FloatArray
 from katanad.protocols.katana450 import eds_for_node

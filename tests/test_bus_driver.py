@@ -9,15 +9,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pytest
 
+from katanad.arm.coding import as_stored, counts_to_model, model_to_counts
 from katanad.drivers.errors import DriverInputError
 from katanad.drivers.katana import cia402 as co
 from katanad.drivers.katana.arm import ArmSettings, KatanaArm, StoredModel
-from katanad.drivers.katana.encoding import (
-    ENCODER_OFFSET,
-    as_stored,
-    counts_to_model,
-    model_to_counts,
-)
+from katanad.drivers.katana.encoding import ENCODER_OFFSET
 from katanad.drivers.katana.errors import (
     BusError,
     EmergencyError,

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from katanad.arm.coding import as_stored
 from katanad.drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
-from katanad.drivers.katana.encoding import as_stored
 from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
 
 ROOT = Path(__file__).resolve().parents[1]

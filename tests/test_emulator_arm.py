@@ -12,12 +12,12 @@ import canopen
 import numpy as np
 import pytest
 
+from katanad.arm.coding import COUNTS_PER_MODEL_DEG, counts_to_model
 from katanad.campaign.hardware import emulator_truth
 from katanad.drivers.emulator.arm import ArmEmulator
 from katanad.drivers.emulator.truth import Truth, load_truth
 from katanad.drivers.errors import DriverInputError
 from katanad.drivers.katana import cia402 as co
-from katanad.drivers.katana.encoding import COUNTS_PER_DEG, counts_to_model
 from katanad.errors import InputError
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import INDEX, NOMINAL, PAPER_TABLE2, parameters_from_mapping
@@ -30,7 +30,7 @@ pytest_plugins = ("bus_fixtures",)
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "emulator"
 TARGET = np.array([35.0, 60.0, -45.0, 20.0, -90.0])
-COUNT_DEG = 1.0 / np.abs(COUNTS_PER_DEG)  # one encoder count, per joint, in degrees
+COUNT_DEG = 1.0 / np.abs(COUNTS_PER_MODEL_DEG)  # one encoder count, per joint, in degrees
 
 
 def test_shipped_truth_files() -> None:

@@ -19,9 +19,9 @@ from cli import run_katanad
 from emulator_process import EmulatorProcess, emulator_process
 from model_write import observe, socketcand_plan
 
+from katanad.arm.coding import as_stored, link_records
 from katanad.campaign.hardware import connect
 from katanad.campaign.runner import Campaign
-from katanad.drivers.katana.encoding import as_stored, link_records
 from katanad.errors import InputError
 from katanad.interchange.params import check_writable
 from katanad.kinematics.model import (

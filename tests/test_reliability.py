@@ -188,7 +188,7 @@ def test_restart_between_write_and_store_keeps_the_old_set(tmp_path: Path) -> No
 
 
 def _records(params: np.ndarray) -> dict[int, tuple[float, ...]]:
-    from katanad.drivers.katana.encoding import link_records
+    from katanad.arm.coding import link_records
 
     return link_records(params)
 

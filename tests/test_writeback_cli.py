@@ -37,9 +37,9 @@ from model_write import (
 )
 from tcp_cut import CuttableLink
 
+from katanad.arm.coding import as_stored, params_from_records
 from katanad.drivers.katana import cia402 as od
 from katanad.drivers.katana.cia402 import ALL_NODES
-from katanad.drivers.katana.encoding import as_stored, params_from_records
 from katanad.drivers.katana.errors import ArmSet, Holds, arm_set
 from katanad.interchange.params import read_parameters, write_parameters
 from katanad.kinematics.model import FloatArray

@@ -31,7 +31,7 @@ from katanad.kinematics.model import (
 )
 from katanad.plots import plot_influence, plot_pose_errors
 from katanad.poses.iso9283 import cube_poses, largest_cube
-from katanad.report import calibration_report, error_table
+from katanad.tables import calibration_report, error_table
 from katanad.simulation import simulate_measurements
 
 #: The paper's Table 4 (measured on the real arm, mean over 118 positions).

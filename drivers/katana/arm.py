@@ -35,13 +35,13 @@ from numpy.typing import NDArray
 from katanad.kinematics.model import JOINT_LIMITS, N_JOINTS, FloatArray
 
 from ...protocols.katana450 import eds_for_node
+from ..arrays import IntArray
 from ..errors import DriverInputError
 from . import cia402 as od
 from .cia402 import ALL_NODES, JOINT_NODES, Control, Status
 from .encoding import (
     COUNTS_PER_DEG,
     SOFT_LIMITS_COUNTS,
-    IntArray,
     counts_to_model,
     link_records,
     model_to_counts,

@@ -21,14 +21,14 @@ from katanad.kinematics.model import NOMINAL, PAPER_PARAMETERS, PARAMETER_NAMES,
 from katanad.plan import Plan
 from katanad.poses.iso9283 import Cube, WorkspaceLimits, cube_poses, largest_cube
 from katanad.poses.optimal import detmax
-from katanad.poses.sequence import Motion, Sequence, SequencingError, sequence_poses
+from katanad.poses.sequence import Motion, PoseOrder, SequencingError, sequence_poses
 
 
 @dataclass(frozen=True)
 class PosePlan:
     q_deg: FloatArray  # (N, 5) in measuring order
     cube: Cube | None
-    sequence: Sequence
+    sequence: PoseOrder
     identifiability: Identifiability
 
 

@@ -14,7 +14,7 @@ from katanad.calibration.problem import Measurements, extend, residuals
 from katanad.kinematics.model import FloatArray, parameters_to_mapping
 from katanad.plan import Plan
 from katanad.plots import plot_influence, plot_pose_errors
-from katanad.report import calibration_report
+from katanad.tables import calibration_report
 
 if TYPE_CHECKING:
     from katanad.campaign.runner import Outcome

@@ -17,7 +17,7 @@ from katanad.interchange.csv import read_measurements
 from katanad.interchange.params import read_parameters, write_parameters
 from katanad.kinematics.model import NOMINAL, PAPER_PARAMETERS, PARAMETER_NAMES, FloatArray
 from katanad.recording.reader import campaign_segments, measurements_from_recording, read_recording
-from katanad.report import calibration_report
+from katanad.tables import calibration_report
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

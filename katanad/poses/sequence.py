@@ -32,7 +32,9 @@ class Motion:
 
 
 @dataclass(frozen=True)
-class Sequence:
+class PoseOrder:
+    """A measuring order of the poses and what it costs against the order given."""
+
     order: NDArray[np.intp]  # indices into the given poses, in measuring order
     total_s: float  # planned sum of move times
     unordered_s: float  # the same for the poses in the order given
@@ -102,7 +104,7 @@ def _two_opt(order: NDArray[np.intp], cost: FloatArray, max_sweeps: int = 50) ->
 
 def sequence_poses(
     q_deg: FloatArray, motion: Motion, min_change_deg: float = 2.0, starts: int = 8
-) -> Sequence:
+) -> PoseOrder:
     """An admissible, short measuring order of the poses (N, 5)."""
     q = np.asarray(q_deg, dtype=float)
     n = q.shape[0]
@@ -114,7 +116,7 @@ def sequence_poses(
     unordered = _path_cost(given, cost)
     violations = int((~admissible[given[:-1], given[1:]]).sum())
     if n < 2:
-        return Sequence(given, 0.0, 0.0, 0)
+        return PoseOrder(given, 0.0, 0.0, 0)
     candidates = [
         order
         for start in np.linspace(0, n - 1, min(starts, n)).astype(int)
@@ -128,4 +130,4 @@ def sequence_poses(
         )
     improved = [_two_opt(order, constrained) for order in candidates]
     best = min(improved, key=lambda o: _path_cost(o, constrained))
-    return Sequence(best, _path_cost(best, cost), unordered, violations)
+    return PoseOrder(best, _path_cost(best, cost), unordered, violations)

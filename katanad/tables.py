@@ -1,4 +1,4 @@
-"""Human-readable reports in the paper's layouts: Tables 2/3 (parameters) and Table 4 (errors)."""
+"""The paper's tables as text: Tables 2/3 (parameters) and Table 4 (errors), for reports."""
 
 from __future__ import annotations
 
