@@ -31,8 +31,8 @@ from katanad.kinematics.model import (
 )
 from katanad.plots import plot_influence, plot_pose_errors
 from katanad.poses.iso9283 import cube_poses, largest_cube
-from katanad.tables import calibration_report, error_table
 from katanad.simulation import simulate_measurements
+from katanad.tables import calibration_report, error_table
 
 #: The paper's Table 4 (measured on the real arm, mean over 118 positions).
 PAPER_TABLE4 = {
