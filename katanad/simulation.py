@@ -1,7 +1,7 @@
 """Simulated measurements of a "true" arm, for tests, the paper reproduction and benchmarks.
 
 The arm is commanded to joint angles; the motor holds within half an encoder count of them; the
-encoder reports whole counts (DESIGN.md section 6: encodersPerCycle per joint), which is what the
+encoder reports whole counts (docs/ARCHITECTURE.md §5: encodersPerCycle per joint), which is what the
 daemon sees; the tracker measures the true tool point with Gaussian noise per axis.
 """
 

@@ -97,7 +97,7 @@ class CalibrationResult:
         return base
 
     def to_json(self) -> dict[str, Any]:
-        """The ``katanad calibrate --json`` object of DESIGN.md section 5 (plus extra keys)."""
+        """The ``katanad calibrate --json`` object (docs/ARCHITECTURE.md §4, plus extra keys)."""
         report: dict[str, Any] = {
             "method": self.method,
             "parameters": parameters_to_mapping(self.parameters),

@@ -94,7 +94,7 @@ def solve_per_pose(
         gain, weights = 1.0, np.ones((n, free.size))
         if weighted:
             # Each pose's influence vector k (relative to its most influential parameter of all
-            # 23, DESIGN section 3) at this pass's start, for the parameters identified.
+            # 23, docs/ARCHITECTURE.md §3) at this pass's start, for the parameters identified.
             weights = influence(data.q_deg, x[:N_PARAMETERS]).k[:, free[free < N_PARAMETERS]]
             gain = options.gain
         active = np.ones(n, dtype=bool)

@@ -22,7 +22,7 @@ from katanad.tables import calibration_report
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("calibrate", help="identify kinematic parameter errors from a CSV or MCAP")
-    p.add_argument("file", type=Path, help="measurement CSV (DESIGN.md section 5) or campaign MCAP")
+    p.add_argument("file", type=Path, help="measurement CSV (docs/ARCHITECTURE.md §4) or campaign MCAP")
     p.add_argument("--method", default="lm", choices=[*METHODS, "all"])
     p.add_argument("--validate", type=Path, help="separate validation CSV")
     p.add_argument(

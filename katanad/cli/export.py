@@ -12,7 +12,7 @@ from katanad.interchange.csv import write_measurements
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("export", help="write a campaign recording's poses as CSV")
     p.add_argument("recording", type=Path, help="campaign MCAP file or campaign directory")
-    p.add_argument("--csv", type=Path, required=True, help="output CSV (DESIGN.md section 5)")
+    p.add_argument("--csv", type=Path, required=True, help="output CSV (docs/ARCHITECTURE.md §4)")
     p.set_defaults(handler=run)
 
 

@@ -1,4 +1,4 @@
-"""The measurement CSV of DESIGN.md section 5: read with every error naming file, row, column.
+"""The measurement CSV (docs/ARCHITECTURE.md §4): read with every error naming file, row, column.
 
 Header required: ``q1,q2,q3,q4,q5,x,y,z``; optional ``phi,theta,psi`` (all three or none),
 ``pose_id`` and ``split`` (``calib`` / ``valid``). Rows are numbered as a spreadsheet shows them:

@@ -1,4 +1,4 @@
-"""The Katana 450 kinematic model of the paper's Table 1 (DESIGN.md section 2).
+"""The Katana 450 kinematic model of the paper's Table 1 (docs/ARCHITECTURE.md §2).
 
 Parameters are one flat vector of 23 values in the order of ``PARAMETER_NAMES``, angles in degrees
 and lengths in mm, exactly as the paper's Tables 2 and 3 write them. ``thetaN`` is the joint's zero
