@@ -162,3 +162,41 @@ def test_too_few_poses_is_refused(simulated: tuple[Measurements, Measurements]) 
 def test_base_identification_needs_lm(simulated: tuple[Measurements, Measurements]) -> None:
     with pytest.raises(IdentificationError, match="lm only"):
         identify(simulated[0], options=Options(method="standard", identify_base=True))
+
+
+def test_one_pose_repeated_is_refused_for_its_spread(
+    simulated: tuple[Measurements, Measurements],
+) -> None:
+    calibration, _ = simulated
+    same = Measurements(
+        np.repeat(calibration.q_deg[:1], 118, axis=0),
+        np.repeat(calibration.position_mm[:1], 118, axis=0),
+        None,
+        tuple(f"p{i}" for i in range(118)),
+    )
+    with pytest.raises(IdentificationError, match="only 1 distinct joint configuration"):
+        identify(same)
+    # Five distinct configurations are still too few for the paper's 17 candidates (need 6).
+    few = Measurements(
+        np.repeat(calibration.q_deg[:5], 24, axis=0)[:118],
+        np.repeat(calibration.position_mm[:5], 24, axis=0)[:118],
+        None,
+        same.pose_id,
+    )
+    with pytest.raises(IdentificationError, match="only 5 distinct joint configuration"):
+        identify(few)
+
+
+@pytest.mark.parametrize("value", [1e300, -1e7, 6000.0])
+def test_a_tool_point_beyond_any_reach_is_refused_naming_the_pose(
+    simulated: tuple[Measurements, Measurements], value: float
+) -> None:
+    calibration, _ = simulated
+    position = calibration.position_mm.copy()
+    position[7, 0] = value
+    bad = Measurements(calibration.q_deg, position, None, calibration.pose_id)
+    with pytest.raises(IdentificationError, match=f"pose {calibration.pose_id[7]}: a tool point"):
+        identify(bad)
+    # In the held-out poses too, before any work is done.
+    with pytest.raises(IdentificationError, match="beyond any reach"):
+        identify(calibration, bad)

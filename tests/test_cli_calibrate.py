@@ -108,6 +108,14 @@ GOOD_ROW = "10,20,30,40,50,300,-200,100"
             "q1,q2,q3,q4,q5,x,y,z\n10,20,30,40,nan,1,2,3\n",
             "row 2, column q5: expected a finite number",
         ),
+        (
+            "q1;q2;q3;q4;q5;x;y;z\n10;20;30;40;50;1;2;3\n",
+            "row 1 (header): the columns are separated by semicolons; katanad reads comma-separated",
+        ),
+        (
+            "q1,q2,q3,q4,q5,x,y,z,pose_id\n" + f"{GOOD_ROW},a\n{GOOD_ROW},b\n{GOOD_ROW},a\n",
+            "column pose_id: duplicated id(s) a",
+        ),
     ],
 )
 def test_bad_csv_is_refused_with_file_row_and_column(
@@ -129,6 +137,37 @@ def test_missing_file_and_bad_options_are_refused(tmp_path: Path, csv_file: Path
     assert method.returncode == 2 and "invalid choice" in method.stderr
     for done in (missing, unknown, method):
         assert "Traceback" not in done.stderr
+
+
+def test_a_spreadsheet_byte_order_mark_is_not_part_of_the_header(
+    tmp_path: Path, csv_file: Path
+) -> None:
+    marked = tmp_path / "excel.csv"
+    marked.write_bytes(b"\xef\xbb\xbf" + csv_file.read_bytes())
+    plain = run_katanad("calibrate", str(csv_file), "--json")
+    done = run_katanad("calibrate", str(marked), "--json")
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["parameters"] == json.loads(plain.stdout)["parameters"]
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        (["--method", "influence", "--gain", "nan"], "--gain: the paper's C is a step fraction"),
+        (["--method", "influence", "--gain", "inf"], "--gain: the paper's C is a step fraction"),
+        (["--method", "influence", "--gain", "0"], "--gain: the paper's C is a step fraction"),
+        (["--method", "standard", "--tolerance", "nan"], "--tolerance: expected a finite"),
+        (["--parameters", "a2,a2"], "--parameters: a2 named more than once"),
+        (["--parameters", "theta2,a2,theta2,a2"], "--parameters: theta2, a2 named more than once"),
+    ],
+)
+def test_bad_numeric_and_repeated_options_are_refused(
+    csv_file: Path, options: list[str], message: str
+) -> None:
+    done = run_katanad("calibrate", str(csv_file), *options)
+    assert done.returncode == 2, done.stderr
+    assert message in done.stderr
+    assert "Traceback" not in done.stderr
 
 
 def test_bad_start_parameters_file_is_refused(tmp_path: Path, csv_file: Path) -> None:

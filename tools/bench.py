@@ -15,6 +15,7 @@ the same process, so their ratio is the figure that counts. Groups:
   (tools/bench_campaign.py);
 - scaling: ``calibrate`` on 118, 1 180 and 11 800 poses, time and memory
   (tools/bench_kinematics.py);
+- files: reading a measurement CSV of 20 000 to 400 000 rows (tools/bench_files.py);
 - memory: peak RSS of a campaign and of ``katanad calibrate``.
 
     python tools/bench.py [--repeat N] [--repeat-slow N] [--only core,peers,...]
@@ -46,7 +47,7 @@ from katanad.poses.iso9283 import cube_poses, largest_cube
 from katanad.poses.sequence import Motion, sequence_poses
 from katanad.simulation import simulate_measurements
 
-GROUPS = ("core", "kinematics", "peers", "scaling", "campaign", "memory")
+GROUPS = ("core", "kinematics", "peers", "scaling", "files", "campaign", "memory")
 Case = tuple[str, Callable[[], object], str]
 #: The demo plan's motion limits (the plan defaults), for sequencing.
 MOTION = Motion(np.full(5, 30.0), np.full(5, 60.0))
@@ -334,6 +335,10 @@ def run_groups(
         import bench_kinematics
 
         add(bench_kinematics.scaling_table(repeat))
+    if "files" in groups:
+        import bench_files
+
+        add(bench_files.csv_read_table(repeat_slow))
     if "campaign" in groups:
         import bench_campaign
 

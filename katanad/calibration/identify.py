@@ -172,6 +172,47 @@ def _outliers(data: Measurements, x: FloatArray, options: Options) -> list[Outli
     return [Outlier(data.pose_id[i], float(norm[i])) for i in np.flatnonzero(norm > limit)]
 
 
+#: No measured tool point lies this far from the arm's base: the Katana 450 reaches about 0.7 m,
+#: and a tracker placed anywhere in a lab room measures within a few metres. Beyond it the data
+#: is in other units (m, um) or another frame, or garbage, and no identification is meaningful.
+MAX_DISTANCE_MM = 5000.0
+
+
+def _check_support(data: Measurements, names: list[str]) -> None:
+    """Refuse poses that cannot support an identification of ``names``: too few of them, too few
+    distinct joint configurations (repeating a pose adds no information about the geometry),
+    or tool points no arm could reach."""
+    needed = len(names) // 3 + 1  # each pose gives 3 equations
+    if len(data) < needed:
+        raise IdentificationError(
+            f"fewer poses than parameters: {len(data)} calibration pose(s) give "
+            f"{3 * len(data)} equations for {len(names)} candidate parameters; "
+            f"need at least {needed} poses"
+        )
+    distinct = len(np.unique(np.round(data.q_deg, 6), axis=0))
+    if distinct < needed:
+        raise IdentificationError(
+            f"too little spread: the {len(data)} calibration poses hold only {distinct} distinct "
+            f"joint configuration(s); {len(names)} candidate parameters need at least {needed} "
+            "(repeated poses measure the same point again, not the geometry)"
+        )
+    _check_reach(data)
+
+
+def _check_reach(data: Measurements) -> None:
+    if not len(data):
+        return
+    # max |coordinate| first: the norm of 1e300 would overflow to inf with a numpy warning.
+    far = int(np.argmax(np.abs(data.position_mm).max(axis=1)))
+    distance = float(np.abs(data.position_mm[far]).max())
+    if distance > MAX_DISTANCE_MM:
+        raise IdentificationError(
+            f"pose {data.pose_id[far]}: a tool point coordinate is {distance:.4g} mm from the "
+            f"base, beyond any reach ({MAX_DISTANCE_MM:g} mm): positions must be in mm in the "
+            "robot's base frame"
+        )
+
+
 def identify(
     calibration: Measurements,
     validation: Measurements | None = None,
@@ -185,16 +226,13 @@ def identify(
             f"unknown method {options.method!r}; expected one of {', '.join(METHODS)}"
         )
     names = _candidate_indices(options)
+    if validation is not None:
+        _check_reach(validation)
     x0 = extend(np.asarray(start, dtype=float))
     data = calibration
     rejected: list[str] = []
     while True:
-        if 3 * len(data) <= len(names):
-            raise IdentificationError(
-                f"fewer poses than parameters: {len(data)} calibration pose(s) give "
-                f"{3 * len(data)} equations for {len(names)} candidate parameters; "
-                f"need at least {len(names) // 3 + 1} poses"
-            )
+        _check_support(data, names)
         _, design_jac = linearise_extended(data.q_deg, extend(NOMINAL))
         columns = [EXTENDED_NAMES.index(n) for n in names]
         analysis = analyse(

@@ -22,7 +22,9 @@ from katanad.tables import calibration_report
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("calibrate", help="identify kinematic parameter errors from a CSV or MCAP")
-    p.add_argument("file", type=Path, help="measurement CSV (docs/ARCHITECTURE.md §4) or campaign MCAP")
+    p.add_argument(
+        "file", type=Path, help="measurement CSV (docs/ARCHITECTURE.md §4) or campaign MCAP"
+    )
     p.add_argument("--method", default="lm", choices=[*METHODS, "all"])
     p.add_argument("--validate", type=Path, help="separate validation CSV")
     p.add_argument(
@@ -75,6 +77,9 @@ def _candidates(text: str) -> tuple[str, ...]:
     unknown = [n for n in names if n not in PARAMETER_NAMES]
     if unknown or not names:
         raise InputError(f"--parameters: unknown name(s) {', '.join(unknown) or '(none given)'}")
+    repeated = sorted({n for n in names if names.count(n) > 1}, key=names.index)
+    if repeated:
+        raise InputError(f"--parameters: {', '.join(repeated)} named more than once")
     return names
 
 
@@ -112,9 +117,18 @@ def _split(args: argparse.Namespace) -> tuple[Measurements, Measurements | None]
     return data.subset(~held), (data.subset(held) if held.any() else None)
 
 
+def _check_options(args: argparse.Namespace) -> None:
+    # `not 0 < x` also catches NaN, which every comparison answers False.
+    if not 0.0 < args.gain <= 1.0:
+        raise InputError(f"--gain: the paper's C is a step fraction in (0, 1], got {args.gain:g}")
+    if not 0.0 < args.tolerance < np.inf:
+        raise InputError(f"--tolerance: expected a finite distance > 0 mm, got {args.tolerance:g}")
+    if args.max_iterations < 1 or args.passes < 1:
+        raise InputError("--max-iterations and --passes must be >= 1")
+
+
 def run(args: argparse.Namespace) -> int:
-    if args.gain <= 0 or args.tolerance <= 0 or args.max_iterations < 1 or args.passes < 1:
-        raise InputError("--gain and --tolerance must be > 0, --max-iterations and --passes >= 1")
+    _check_options(args)
     calibration, validation = _split(args)
     start: FloatArray = read_parameters(args.start) if args.start else NOMINAL
     paper = PaperOptions(args.tolerance, args.max_iterations, args.gain, args.passes, args.combine)

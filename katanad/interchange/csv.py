@@ -8,14 +8,14 @@ the header is row 1.
 from __future__ import annotations
 
 import csv
-import math
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from katanad.calibration.problem import Measurements
-from katanad.errors import InputError
+from katanad.errors import InputError, clip
 from katanad.kinematics.model import JOINT_LIMITS, FloatArray
 
 JOINT_COLUMNS = ("q1", "q2", "q3", "q4", "q5")
@@ -32,27 +32,30 @@ class MeasurementTable:
     split: tuple[str, ...]
 
 
-def _number(path: Path, row: int, column: str, text: str) -> float:
+_SEPARATORS = {";": "semicolons", "\t": "tabs", "|": "bars"}
+
+
+@dataclass(frozen=True)
+class _Columns:
+    """The data rows of a file by column: cells as text, and each row's spreadsheet number."""
+
+    path: Path
+    names: tuple[str, ...]
+    row_numbers: tuple[int, ...]
+    cells: dict[str, tuple[str, ...]]
+
+    def text(self, name: str) -> tuple[str, ...]:
+        """A column's cells, stripped; a missing optional column reads as empty cells."""
+        if name not in self.cells:
+            return ("",) * len(self.row_numbers)
+        return tuple(c.strip() for c in self.cells[name])
+
+
+def _load(path: Path, required: tuple[str, ...]) -> _Columns:
+    """The header and non-empty data rows of a CSV file, by column."""
     try:
-        value = float(text)
-    except ValueError:
-        raise InputError(
-            f"{path}: row {row}, column {column}: expected a number, got {text!r}"
-        ) from None
-    if not math.isfinite(value):
-        raise InputError(
-            f"{path}: row {row}, column {column}: expected a finite number, got {text!r}"
-        )
-    return value
-
-
-Row = tuple[int, dict[str, str]]
-
-
-def _load(path: Path, required: tuple[str, ...]) -> tuple[list[str], list[Row]]:
-    """Header and non-empty data rows (with their spreadsheet row numbers) of a CSV file."""
-    try:
-        with path.open(newline="", encoding="utf-8") as handle:
+        # utf-8-sig: a spreadsheet's byte-order mark is not part of the first column's name.
+        with path.open(newline="", encoding="utf-8-sig") as handle:
             rows = list(csv.reader(handle))
     except OSError as exc:
         raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
@@ -62,77 +65,114 @@ def _load(path: Path, required: tuple[str, ...]) -> tuple[list[str], list[Row]]:
         raise InputError(f"{path}: malformed CSV: {exc}") from None
     if not rows:
         raise InputError(f"{path}: empty file; expected a header with {','.join(required)}")
-    header = [h.strip() for h in rows[0]]
+    header = tuple(h.strip() for h in rows[0])
     missing = [c for c in required if c not in header]
     if missing:
+        separator = next((name for s, name in _SEPARATORS.items() if s in rows[0][0]), None)
+        if len(header) == 1 and separator is not None:
+            raise InputError(
+                f"{path}: row 1 (header): the columns are separated by {separator}; "
+                "katanad reads comma-separated CSV (q1,q2,q3,q4,q5,x,y,z)"
+            )
         raise InputError(f"{path}: row 1 (header): missing column(s) {', '.join(missing)}")
-    duplicated = sorted({h for h in header if header.count(h) > 1})
+    duplicated = sorted(name for name, n in Counter(header).items() if n > 1)
     if duplicated:
         raise InputError(f"{path}: row 1 (header): duplicated column(s) {', '.join(duplicated)}")
-    data: list[Row] = []
+    numbers, kept = [], []
     for number, cells in enumerate(rows[1:], start=2):
-        if not any(c.strip() for c in cells):
-            continue
+        if not "".join(cells).strip():
+            continue  # a blank line
         if len(cells) != len(header):
             raise InputError(f"{path}: row {number}: {len(cells)} cells, header has {len(header)}")
-        data.append(
-            (number, {name: cell.strip() for name, cell in zip(header, cells, strict=True)})
-        )
-    if not data:
+        numbers.append(number)
+        kept.append(cells)
+    if not kept:
         raise InputError(f"{path}: no data rows after the header")
-    return header, data
+    return _Columns(
+        path, header, tuple(numbers), dict(zip(header, zip(*kept, strict=True), strict=True))
+    )
 
 
-def _joints(path: Path, number: int, value: dict[str, str]) -> list[float]:
-    joints = [_number(path, number, c, value[c]) for c in JOINT_COLUMNS]
-    for j, (angle, (lo, hi)) in enumerate(zip(joints, JOINT_LIMITS, strict=True)):
-        if not lo <= angle <= hi:
-            raise InputError(
-                f"{path}: row {number}, column {JOINT_COLUMNS[j]}: {angle:g} deg is outside "
-                f"the joint limits [{lo:g}, {hi:g}]"
-            )
-    return joints
+def _column_numbers(table: _Columns, name: str) -> FloatArray:
+    """A column as finite numbers; the first bad cell is named by row and column. numpy converts
+    the column at once (whitespace around a number is fine), so a 400k-row file reads in seconds."""
+    cells = table.cells[name]
+    try:
+        values: FloatArray = np.array(cells, dtype=float)
+    except ValueError:  # some cell is not a number: find the first, cell by cell
+        for number, cell in zip(table.row_numbers, cells, strict=True):
+            try:
+                float(cell)
+            except ValueError:
+                raise InputError(
+                    f"{table.path}: row {number}, column {name}: expected a number, "
+                    f"got {clip(cell.strip())!r}"
+                ) from None
+        raise  # numpy refused what float() takes: cannot happen for text cells
+    bad = ~np.isfinite(values)
+    if bad.any():
+        r = int(np.argmax(bad))
+        raise InputError(
+            f"{table.path}: row {table.row_numbers[r]}, column {name}: expected a finite number, "
+            f"got {clip(cells[r].strip())!r}"
+        )
+    return values
+
+
+def _numbers(table: _Columns, columns: tuple[str, ...]) -> FloatArray:
+    """The ``columns`` as an array (rows, columns) of finite numbers."""
+    return np.stack([_column_numbers(table, name) for name in columns], axis=1)
+
+
+def _joints(table: _Columns) -> FloatArray:
+    q = _numbers(table, JOINT_COLUMNS)
+    outside = (q < JOINT_LIMITS[:, 0]) | (q > JOINT_LIMITS[:, 1])
+    if outside.any():
+        r, j = np.argwhere(outside)[0]
+        lo, hi = JOINT_LIMITS[j]
+        raise InputError(
+            f"{table.path}: row {table.row_numbers[r]}, column {JOINT_COLUMNS[j]}: "
+            f"{q[r, j]:g} deg is outside the joint limits [{lo:g}, {hi:g}]"
+        )
+    return q
 
 
 def read_joint_angles(path: Path) -> FloatArray:
     """Only the ``q1..q5`` columns of a pose CSV (other columns are ignored)."""
-    _, rows = _load(path, JOINT_COLUMNS)
-    return np.array([_joints(path, number, value) for number, value in rows])
+    return _joints(_load(path, JOINT_COLUMNS))
 
 
 def read_measurements(path: Path) -> MeasurementTable:
     """Parse and validate a measurement CSV."""
-    header, rows = _load(path, JOINT_COLUMNS + POSITION_COLUMNS)
-    orientation = [c for c in ORIENTATION_COLUMNS if c in header]
+    table = _load(path, JOINT_COLUMNS + POSITION_COLUMNS)
+    orientation = [c for c in ORIENTATION_COLUMNS if c in table.names]
     if orientation and len(orientation) != 3:
         raise InputError(
             f"{path}: row 1 (header): orientation needs all of phi, theta, psi, "
             f"got {', '.join(orientation)}"
         )
-    q, pos, ori, ids, split = [], [], [], [], []
-    for number, value in rows:
-        q.append(_joints(path, number, value))
-        pos.append([_number(path, number, c, value[c]) for c in POSITION_COLUMNS])
-        if orientation:
-            ori.append([_number(path, number, c, value[c]) for c in ORIENTATION_COLUMNS])
-        ids.append(value.get("pose_id") or str(number - 1))
-        label = value.get("split", "")
+    q = _joints(table)
+    position = _numbers(table, POSITION_COLUMNS)
+    angles = _numbers(table, ORIENTATION_COLUMNS) if orientation else None
+    ids = [
+        given or str(number - 1)
+        for given, number in zip(table.text("pose_id"), table.row_numbers, strict=True)
+    ]
+    split = table.text("split")
+    for label, number in zip(split, table.row_numbers, strict=True):
         if label not in (*SPLITS, ""):
             raise InputError(
-                f"{path}: row {number}, column split: expected calib or valid, got {label!r}"
+                f"{path}: row {number}, column split: expected calib or valid, got {clip(label)!r}"
             )
-        split.append(label)
-    duplicate_ids = sorted({i for i in ids if ids.count(i) > 1})
+    duplicate_ids = sorted(i for i, n in Counter(ids).items() if n > 1)
     if duplicate_ids:
         raise InputError(f"{path}: column pose_id: duplicated id(s) {', '.join(duplicate_ids[:5])}")
-    measurements = Measurements(
-        np.array(q), np.array(pos), np.array(ori) if orientation else None, tuple(ids)
-    )
-    return MeasurementTable(measurements, tuple(split))
+    measurements = Measurements(q, position, angles, tuple(ids))
+    return MeasurementTable(measurements, split)
 
 
 def write_measurements(path: Path, data: Measurements, split: tuple[str, ...] = ()) -> None:
-    """Write poses as the section 5 CSV (with orientation, ids and split when present)."""
+    """Write poses as the measurement CSV (with orientation, ids and split when present)."""
     header = ["pose_id", *JOINT_COLUMNS, *POSITION_COLUMNS]
     if data.orientation_deg is not None:
         header += ORIENTATION_COLUMNS
