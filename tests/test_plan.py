@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,7 @@ import yaml
 from cli import run_katanad
 
 from katanad.campaign.poses import plan_poses
+from katanad.cli.progress import ProgressLine
 from katanad.errors import InputError
 from katanad.interchange.csv import read_joint_angles
 from katanad.plan import SCHEMA, load_plan, reference, validate
@@ -132,3 +134,32 @@ def test_a_robot_id_that_would_be_a_wildcard_or_path_is_refused(robot: object) -
     # katana/<robot>/... must be one concrete key: `*` would let one robot's queries match others.
     with pytest.raises(InputError, match="robot: expected a robot id"):
         validate({"robot": robot})
+
+
+def test_pose_planning_tells_each_stage_and_how_far_it_is() -> None:
+    told: list[str] = []
+    plan_poses(
+        validate({"poses": {"generator": "optimal", "count": 40, "candidates": 200, "seed": 2}}),
+        told.append,
+    )
+    assert told[:3] == [
+        "finding the largest ISO 9283 cube",
+        "generating 200 candidate poses in the cube",
+        "choosing 40 of 200 candidates (DETMAX)",
+    ]
+    exchanges = [m for m in told if m.startswith("choosing 40 of 200 candidates (DETMAX): ")]
+    assert exchanges and exchanges[0].endswith("1 exchanges (at most 500)")
+    ordering = told[told.index("ordering 40 poses") + 1 :]
+    assert ordering and all(m.startswith("ordering 40 poses: ") for m in ordering)
+    done, total = map(int, ordering[-1].split(": ")[1].split(" paths")[0].split(" of "))
+    assert done == total == len(ordering)
+
+
+def test_progress_lines_are_quiet_for_quick_work_then_once_a_second() -> None:
+    now = [0.0]
+    out = io.StringIO()
+    line = ProgressLine("katanad poses", stream=out, clock=lambda: now[0])
+    for t, message in [(0.5, "a"), (0.99, "b"), (1.0, "c"), (1.5, "d"), (2.1, "e"), (2.2, "f")]:
+        now[0] = t
+        line(message)
+    assert out.getvalue().splitlines() == ["katanad poses: c", "katanad poses: e"]

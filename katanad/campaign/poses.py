@@ -7,6 +7,7 @@ measure.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -56,8 +57,17 @@ def _stacked_jacobian(q: FloatArray, names: list[str]) -> FloatArray:
     return jac
 
 
-def plan_poses(plan: Plan) -> PosePlan:
-    """Generate (or load), choose and order the plan's poses."""
+#: Told what pose planning is doing, now: one short line (a stage, and how far it is).
+PlanningProgress = Callable[[str], None]
+
+
+def _silent(_: str) -> None:
+    pass
+
+
+def plan_poses(plan: Plan, progress: PlanningProgress = _silent) -> PosePlan:
+    """Generate (or load), choose and order the plan's poses, telling ``progress`` each stage
+    (a 1000-pose plan, or DETMAX over 5000 candidates, takes minutes)."""
     p = plan["poses"]
     limits = WorkspaceLimits(
         floor_clearance_mm=p["floor_clearance_mm"], joint_margin_deg=p["joint_margin_deg"]
@@ -66,19 +76,36 @@ def plan_poses(plan: Plan) -> PosePlan:
     if p["generator"] == "list":
         q = read_joint_angles(Path(p["file"]))
     else:
+        progress("finding the largest ISO 9283 cube")
         cube = largest_cube(limits)
         if p["generator"] == "iso9283-cube":
+            progress(f"generating {p['count']} poses in the cube")
             q = cube_poses(p["count"], p["seed"], limits, cube).q_deg
         else:
+            progress(f"generating {p['candidates']} candidate poses in the cube")
             candidates = cube_poses(p["candidates"], p["seed"], limits, cube).q_deg
             names = candidate_names(plan)
             kept = analyse(
                 _stacked_jacobian(candidates, names).reshape(-1, len(names)), names, len(candidates)
             )
             jac = _stacked_jacobian(candidates, kept.identified)
-            q = candidates[detmax(jac, p["count"], np.random.default_rng(p["seed"]))]
+
+            def exchanged(done: int, most: int) -> None:
+                progress(
+                    f"choosing {p['count']} of {len(candidates)} candidates (DETMAX): "
+                    f"{done} exchanges (at most {most})"
+                )
+
+            progress(f"choosing {p['count']} of {len(candidates)} candidates (DETMAX)")
+            rng = np.random.default_rng(p["seed"])
+            q = candidates[detmax(jac, p["count"], rng, progress=exchanged)]
+
+    def refined(done: int, total: int) -> None:
+        progress(f"ordering {len(q)} poses: {done} of {total} paths refined")
+
+    progress(f"ordering {len(q)} poses")
     try:
-        sequence = sequence_poses(q, motion_of(plan), p["min_joint_change_deg"])
+        sequence = sequence_poses(q, motion_of(plan), p["min_joint_change_deg"], progress=refined)
     except SequencingError as exc:
         raise InputError(f"poses: {exc}") from None
     ordered = q[sequence.order]

@@ -9,6 +9,8 @@ whose loss lowers it least, until an exchange no longer helps. Both are rank-3 u
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -23,9 +25,15 @@ def _gain(jac: FloatArray, m_inv: FloatArray, sign: float) -> FloatArray:
 
 
 def detmax(
-    jacobians: FloatArray, count: int, rng: np.random.Generator, max_exchanges: int = 500
+    jacobians: FloatArray,
+    count: int,
+    rng: np.random.Generator,
+    max_exchanges: int = 500,
+    progress: Callable[[int, int], None] | None = None,
 ) -> NDArray[np.intp]:
-    """Indices of ``count`` poses out of the candidates' Jacobians (N, 3, p) maximising det M."""
+    """Indices of ``count`` poses out of the candidates' Jacobians (N, 3, p) maximising det M.
+
+    ``progress(exchanges, max_exchanges)`` is called after each exchange that improved det M."""
     n, _, p = jacobians.shape
     if not 3 * count > p or count > n:
         raise ValueError(f"cannot choose {count} of {n} candidates for {p} parameters")
@@ -33,7 +41,7 @@ def detmax(
     jac = jacobians / np.where(scale > 0, scale, 1.0)
     chosen = np.zeros(n, dtype=bool)
     chosen[rng.choice(n, count, replace=False)] = True
-    for _ in range(max_exchanges):
+    for exchange in range(1, max_exchanges + 1):
         m = np.einsum("nip,niq->pq", jac[chosen], jac[chosen])
         m_inv = np.linalg.pinv(m)
         outside = np.flatnonzero(~chosen)
@@ -48,4 +56,6 @@ def detmax(
         if drop == add or after <= before + 1e-9:
             break
         chosen[add], chosen[drop] = True, False
+        if progress is not None:
+            progress(exchange, max_exchanges)
     return np.flatnonzero(chosen)

@@ -11,6 +11,7 @@ slowest joint's trapezoidal profile.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,9 +104,17 @@ def _two_opt(order: NDArray[np.intp], cost: FloatArray, max_sweeps: int = 50) ->
 
 
 def sequence_poses(
-    q_deg: FloatArray, motion: Motion, min_change_deg: float = 2.0, starts: int = 8
+    q_deg: FloatArray,
+    motion: Motion,
+    min_change_deg: float = 2.0,
+    starts: int = 8,
+    progress: Callable[[int, int], None] | None = None,
 ) -> PoseOrder:
-    """An admissible, short measuring order of the poses (N, 5)."""
+    """An admissible, short measuring order of the poses (N, 5).
+
+    Greedy paths from ``starts`` poses (nearest and fewest-exits each) are refined by 2-opt and
+    the shortest kept. ``progress(refined, total)`` is called after each path's refinement:
+    ordering 1000 poses takes tens of seconds."""
     q = np.asarray(q_deg, dtype=float)
     n = q.shape[0]
     delta = q[None, :, :] - q[:, None, :]
@@ -128,6 +137,10 @@ def sequence_poses(
             f"no order of the {n} poses changes every joint by {min_change_deg:g} deg at each "
             "step; vary the poses more or lower the minimum change"
         )
-    improved = [_two_opt(order, constrained) for order in candidates]
+    improved = []
+    for order in candidates:
+        improved.append(_two_opt(order, constrained))
+        if progress is not None:
+            progress(len(improved), len(candidates))
     best = min(improved, key=lambda o: _path_cost(o, constrained))
     return PoseOrder(best, _path_cost(best, cost), unordered, violations)
