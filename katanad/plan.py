@@ -1,7 +1,8 @@
 """The campaign plan: a YAML file validated in full before anything connects or moves.
 
-The schema is declared once, below, as sections of ``Key`` entries; the validator, the defaults
-and the key reference in ``config/plans/README.md`` (``katanad plan-keys``) all come from it.
+The plan is declared once, below, as typed frozen dataclasses, one per section, whose fields
+carry their checks, defaults and meanings; the validator, the defaults and the key reference in
+``config/plans/README.md`` (``tests/test_plan.py`` keeps it up to date) all come from them.
 Every error names the key path and what was expected, e.g.
 ``poses.count: expected an integer >= 20, got "abc"``; unknown keys are errors.
 """
@@ -11,8 +12,8 @@ from __future__ import annotations
 import json
 import math
 import re
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -217,212 +218,302 @@ def key(name: str, spec: tuple[Checker, str], default: Any, doc: str) -> Key:
     return Key(name, spec[0], default, doc, spec[1])
 
 
-SCHEMA: dict[str, list[Key]] = {
-    "": [
-        key(
-            "robot",
-            robot_id(),
-            "katana-emu",
-            "robot id: names the Zenoh keys katana/<robot>/... and the recording",
-        ),
-    ],
-    "bus": [
-        key(
-            "kind",
-            choice("emulator", "can"),
-            "emulator",
-            "emulator: the built-in arm emulator in-process; can: a real bus",
-        ),
-        key(
-            "interface",
-            text(),
-            "socketcan",
-            "python-can interface (socketcan, pcan, kvaser, slcan, socketcand, virtual)",
-        ),
-        key("channel", text(), "can0", "python-can channel"),
-        key("bitrate", integer(10_000, 1_000_000), 1_000_000, "bit rate, bit/s"),
-        key("host", optional_text(), None, "socketcand server host (interface socketcand only)"),
-        key("port", integer(1, 65535), 29536, "socketcand server port"),
-        key(
-            "truth",
-            optional_text(),
-            None,
-            "emulator only: truth file (default: the paper's Table 2 arm)",
-        ),
-        key(
-            "speed",
-            number(0.0, maximum=100.0),
-            0.0,
-            "emulator only: time factor, 0 = moves complete instantly",
-        ),
-        key(
-            "heartbeat_ms",
-            integer(10, 10_000),
-            100,
-            "heartbeat period asked of the nodes; 3 missed = fault",
-        ),
-    ],
-    "tracker": [
-        key(
-            "protocol",
-            choice("ndi", "jsonl"),
-            "ndi",
-            "NDI Combined API (BX) or raw-marker JSON lines",
-        ),
-        key("host", text(), "127.0.0.1", "tracker host"),
-        key("port", integer(1, 65535), 8765, "tracker port"),
-        key(
-            "timeout_s",
-            number(0.0, exclusive=True, maximum=60.0),
-            2.0,
-            "every socket operation's timeout",
-        ),
-        key(
-            "markers_mm",
-            markers(),
-            None,
-            "markers in the tool frame (jsonl); null: the tracker driver's 30 mm circle",
-        ),
-        key(
-            "base_translation_mm",
-            vector(3, 10_000.0),
-            [55.0, 55.0, 201.5],
-            "nominal base origin in the tracker frame (paper: structural base offset)",
-        ),
-        key(
-            "base_rotation_deg",
-            vector(3, 360.0),
-            [0.0, 0.0, 0.0],
-            "rotation vector of the base axes in the tracker frame",
-        ),
-    ],
-    "poses": [
-        key(
-            "generator",
-            choice("iso9283-cube", "list", "optimal"),
-            "iso9283-cube",
-            "how the poses are chosen",
-        ),
-        key("count", integer(20, MAX_POSES), 118, "number of measurement poses"),
-        key("seed", integer(0, _MAX_SEED), 0, "seed of the pose draw"),
-        key("file", optional_text(), None, "generator list: CSV with q1..q5"),
-        key(
-            "candidates",
-            integer(20, MAX_CANDIDATES),
-            1000,
-            "generator optimal: cube candidates to choose from",
-        ),
-        key(
-            "floor_clearance_mm",
-            number(0.0, maximum=500.0),
-            50.0,
-            "arm kept this far above the table",
-        ),
-        key(
-            "joint_margin_deg",
-            number(0.0, maximum=30.0),
-            5.0,
-            "poses kept this far inside the joint limits",
-        ),
-        key(
-            "min_joint_change_deg",
-            number(0.0, maximum=30.0),
-            2.0,
-            "every step changes every joint by at least this",
-        ),
-    ],
-    "motion": [
-        key("velocity_deg_s", per_joint(0.0, 180.0), 30.0, "profile velocity of the slowest joint"),
-        key("acceleration_deg_s2", per_joint(0.0, 720.0), 60.0, "profile acceleration"),
-        key("settle_s", number(0.0, maximum=60.0), 0.5, "wait after target reached"),
-        key(
-            "settle_counts", integer(0, 1000), 2, "encoders must be steady within this many counts"
-        ),
-        key(
-            "move_timeout_s",
-            number(0.0, exclusive=True, maximum=600.0),
-            60.0,
-            "a move not reached by then is a fault",
-        ),
-        key(
-            "on_collision",
-            choice("abort", "skip-pose"),
-            "abort",
-            "following error: end the campaign (resumable), or reset the drives and skip the pose",
-        ),
-    ],
-    "sampling": [
-        key("frames", integer(1, 10_000), 20, "tracker frames averaged per pose"),
-        key(
-            "min_frames", integer(1, 10_000), 10, "fewer good frames than this: the pose is retried"
-        ),
-        key(
-            "outlier_sigma",
-            number(0.0, exclusive=True, maximum=100.0),
-            6.0,
-            "frames beyond this many std from the median are dropped",
-        ),
-        key(
-            "max_std_mm",
-            number(0.0, exclusive=True, maximum=10.0),
-            0.05,
-            "a pose whose spread is larger is retried",
-        ),
-        key("retries", integer(0, 20), 2, "re-measurements before a pose is skipped"),
-    ],
-    "calibration": [
-        key("method", choice("lm", "standard", "influence"), "lm", "identification method"),
-        key("parameters", parameter_set(), "paper", "candidate parameters"),
-        key("holdout", number(0.0), 0.2, "fraction of poses held out for validation"),
-        key("identify_base", boolean(), False, "also identify the tracker-to-base transform"),
-        key("reject_outliers", boolean(), False, "drop outlier poses and refit"),
-    ],
-    "write_back": [
-        key(
-            "mode",
-            choice("off", "dry-run", "apply"),
-            "dry-run",
-            "apply writes into the arm; dry-run shows the diff",
-        ),
-        key(
-            "min_improvement",
-            number(0.0, maximum=1.0),
-            0.5,
-            "held-out |dP| must fall by at least this fraction",
-        ),
-    ],
-    "verification": [
-        key(
-            "enabled", boolean(), True, "measure fresh Cartesian targets with the new and old model"
-        ),
-        key("count", integer(1, 1000), 20, "verification targets"),
-        key("seed", integer(0, _MAX_SEED), 1000, "seed of the verification targets"),
-    ],
-    "output": [
-        key("directory", text(), "out/campaigns", "where campaign directories are created"),
-    ],
-    "zenoh": [
-        key("enabled", boolean(), True, "publish progress and events"),
-        key("mode", choice("peer", "client"), "peer", "zenoh session mode"),
-        key("listen", endpoints(), [], "endpoints to listen on (loopback by default: none)"),
-        key("connect", endpoints(), [], "endpoints to connect to, e.g. tcp/127.0.0.1:7447"),
-        key("multicast_scouting", boolean(), False, "off by default; a lab may turn it on"),
-    ],
+def _frozen(value: Any) -> Any:
+    """Lists (of lists) as tuples: a plan's values cannot change under the code reading them."""
+    if isinstance(value, list | tuple):
+        return tuple(_frozen(v) for v in value)
+    return value
+
+
+def _thawed(value: Any) -> Any:
+    """Tuples as lists again, for YAML and JSON."""
+    if isinstance(value, tuple):
+        return [_thawed(v) for v in value]
+    return value
+
+
+def setting(spec: tuple[Checker, str], default: Any, doc: str) -> Any:
+    """A field of a plan section: its default, how a given value is checked, what it means."""
+    return field(
+        default=_frozen(default), metadata={"check": spec[0], "expected": spec[1], "doc": doc}
+    )
+
+
+def keys_of(section: type[Any]) -> list[Key]:
+    """The schema ``Key`` of each setting of a section type, in declaration order."""
+    return [
+        Key(
+            f.name,
+            f.metadata["check"],
+            _thawed(f.default),
+            f.metadata["doc"],
+            f.metadata["expected"],
+        )
+        for f in fields(section)
+        if "check" in f.metadata
+    ]
+
+
+class Section(Mapping[str, Any]):
+    """Base of the typed, frozen plan sections. Read a setting as an attribute
+    (``plan.motion.settle_s``). Transitional (issue 11): a section still reads as a mapping
+    (``plan["motion"]["settle_s"]``) until every caller reads attributes."""
+
+    def __getitem__(self, name: str) -> Any:
+        if name not in self._names():
+            raise KeyError(name)
+        return getattr(self, name)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names())
+
+    def __len__(self) -> int:
+        return len(self._names())
+
+    @classmethod
+    def _names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls))  # type: ignore[arg-type]
+
+    def document(self) -> dict[str, Any]:
+        """The section as a YAML-ready mapping."""
+        return {name: _thawed(getattr(self, name)) for name in self._names()}
+
+
+@dataclass(frozen=True)
+class BusPlan(Section):
+    """``bus``: which arm, over which bus."""
+
+    kind: str = setting(
+        choice("emulator", "can"),
+        "emulator",
+        "emulator: the built-in arm emulator in-process; can: a real bus",
+    )
+    interface: str = setting(
+        text(),
+        "socketcan",
+        "python-can interface (socketcan, pcan, kvaser, slcan, socketcand, virtual)",
+    )
+    channel: str = setting(text(), "can0", "python-can channel")
+    bitrate: int = setting(integer(10_000, 1_000_000), 1_000_000, "bit rate, bit/s")
+    host: str | None = setting(
+        optional_text(), None, "socketcand server host (interface socketcand only)"
+    )
+    port: int = setting(integer(1, 65535), 29536, "socketcand server port")
+    truth: str | None = setting(
+        optional_text(), None, "emulator only: truth file (default: the paper's Table 2 arm)"
+    )
+    speed: float = setting(
+        number(0.0, maximum=100.0), 0.0, "emulator only: time factor, 0 = moves complete instantly"
+    )
+    heartbeat_ms: int = setting(
+        integer(10, 10_000), 100, "heartbeat period asked of the nodes; 3 missed = fault"
+    )
+
+
+@dataclass(frozen=True)
+class TrackerPlan(Section):
+    """``tracker``: where the tracker is and where the robot's base is in its frame."""
+
+    protocol: str = setting(
+        choice("ndi", "jsonl"), "ndi", "NDI Combined API (BX) or raw-marker JSON lines"
+    )
+    host: str = setting(text(), "127.0.0.1", "tracker host")
+    port: int = setting(integer(1, 65535), 8765, "tracker port")
+    timeout_s: float = setting(
+        number(0.0, exclusive=True, maximum=60.0), 2.0, "every socket operation's timeout"
+    )
+    markers_mm: tuple[tuple[float, float, float], ...] | None = setting(
+        markers(),
+        None,
+        "markers in the tool frame (jsonl); null: the tracker driver's 30 mm circle",
+    )
+    base_translation_mm: tuple[float, float, float] = setting(
+        vector(3, 10_000.0),
+        [55.0, 55.0, 201.5],
+        "nominal base origin in the tracker frame (paper: structural base offset)",
+    )
+    base_rotation_deg: tuple[float, float, float] = setting(
+        vector(3, 360.0), [0.0, 0.0, 0.0], "rotation vector of the base axes in the tracker frame"
+    )
+
+
+@dataclass(frozen=True)
+class PosesPlan(Section):
+    """``poses``: which poses are measured."""
+
+    generator: str = setting(
+        choice("iso9283-cube", "list", "optimal"), "iso9283-cube", "how the poses are chosen"
+    )
+    count: int = setting(integer(20, MAX_POSES), 118, "number of measurement poses")
+    seed: int = setting(integer(0, _MAX_SEED), 0, "seed of the pose draw")
+    file: str | None = setting(optional_text(), None, "generator list: CSV with q1..q5")
+    candidates: int = setting(
+        integer(20, MAX_CANDIDATES), 1000, "generator optimal: cube candidates to choose from"
+    )
+    floor_clearance_mm: float = setting(
+        number(0.0, maximum=500.0), 50.0, "arm kept this far above the table"
+    )
+    joint_margin_deg: float = setting(
+        number(0.0, maximum=30.0), 5.0, "poses kept this far inside the joint limits"
+    )
+    min_joint_change_deg: float = setting(
+        number(0.0, maximum=30.0), 2.0, "every step changes every joint by at least this"
+    )
+
+
+@dataclass(frozen=True)
+class MotionPlan(Section):
+    """``motion``: how the arm moves between poses and settles at each."""
+
+    velocity_deg_s: tuple[float, ...] = setting(
+        per_joint(0.0, 180.0), 30.0, "profile velocity of the slowest joint"
+    )
+    acceleration_deg_s2: tuple[float, ...] = setting(
+        per_joint(0.0, 720.0), 60.0, "profile acceleration"
+    )
+    settle_s: float = setting(number(0.0, maximum=60.0), 0.5, "wait after target reached")
+    settle_counts: int = setting(
+        integer(0, 1000), 2, "encoders must be steady within this many counts"
+    )
+    move_timeout_s: float = setting(
+        number(0.0, exclusive=True, maximum=600.0), 60.0, "a move not reached by then is a fault"
+    )
+    on_collision: str = setting(
+        choice("abort", "skip-pose"),
+        "abort",
+        "following error: end the campaign (resumable), or reset the drives and skip the pose",
+    )
+
+
+@dataclass(frozen=True)
+class SamplingPlan(Section):
+    """``sampling``: how the tracker is read at a pose."""
+
+    frames: int = setting(integer(1, 10_000), 20, "tracker frames averaged per pose")
+    min_frames: int = setting(
+        integer(1, 10_000), 10, "fewer good frames than this: the pose is retried"
+    )
+    outlier_sigma: float = setting(
+        number(0.0, exclusive=True, maximum=100.0),
+        6.0,
+        "frames beyond this many std from the median are dropped",
+    )
+    max_std_mm: float = setting(
+        number(0.0, exclusive=True, maximum=10.0), 0.05, "a pose whose spread is larger is retried"
+    )
+    retries: int = setting(integer(0, 20), 2, "re-measurements before a pose is skipped")
+
+
+@dataclass(frozen=True)
+class CalibrationPlan(Section):
+    """``calibration``: how the parameters are identified."""
+
+    method: str = setting(choice("lm", "standard", "influence"), "lm", "identification method")
+    parameters: str | tuple[str, ...] = setting(parameter_set(), "paper", "candidate parameters")
+    holdout: float = setting(number(0.0), 0.2, "fraction of poses held out for validation")
+    identify_base: bool = setting(boolean(), False, "also identify the tracker-to-base transform")
+    reject_outliers: bool = setting(boolean(), False, "drop outlier poses and refit")
+
+
+@dataclass(frozen=True)
+class WriteBackPlan(Section):
+    """``write_back``: whether the calibrated model goes into the arm."""
+
+    mode: str = setting(
+        choice("off", "dry-run", "apply"),
+        "dry-run",
+        "apply writes into the arm; dry-run shows the diff",
+    )
+    min_improvement: float = setting(
+        number(0.0, maximum=1.0), 0.5, "held-out |dP| must fall by at least this fraction"
+    )
+
+
+@dataclass(frozen=True)
+class VerificationPlan(Section):
+    """``verification``: fresh Cartesian targets measured after calibration."""
+
+    enabled: bool = setting(
+        boolean(), True, "measure fresh Cartesian targets with the new and old model"
+    )
+    count: int = setting(integer(1, 1000), 20, "verification targets")
+    seed: int = setting(integer(0, _MAX_SEED), 1000, "seed of the verification targets")
+
+
+@dataclass(frozen=True)
+class OutputPlan(Section):
+    """``output``: where the campaign's directory is made."""
+
+    directory: str = setting(text(), "out/campaigns", "where campaign directories are created")
+
+
+@dataclass(frozen=True)
+class ZenohPlan(Section):
+    """``zenoh``: the campaign's publishing session."""
+
+    enabled: bool = setting(boolean(), True, "publish progress and events")
+    mode: str = setting(choice("peer", "client"), "peer", "zenoh session mode")
+    listen: tuple[str, ...] = setting(
+        endpoints(), [], "endpoints to listen on (loopback by default: none)"
+    )
+    connect: tuple[str, ...] = setting(
+        endpoints(), [], "endpoints to connect to, e.g. tcp/127.0.0.1:7447"
+    )
+    multicast_scouting: bool = setting(boolean(), False, "off by default; a lab may turn it on")
+
+
+#: The plan's sections, by the name a plan file gives them.
+SECTIONS: dict[str, type[Section]] = {
+    "bus": BusPlan,
+    "tracker": TrackerPlan,
+    "poses": PosesPlan,
+    "motion": MotionPlan,
+    "sampling": SamplingPlan,
+    "calibration": CalibrationPlan,
+    "write_back": WriteBackPlan,
+    "verification": VerificationPlan,
+    "output": OutputPlan,
+    "zenoh": ZenohPlan,
 }
 
 
-class Plan(dict[str, dict[str, Any]]):
-    """A validated plan: ``plan[section][key]`` with defaults filled in (top level under "")."""
+@dataclass(frozen=True)
+class Plan:
+    """A validated campaign plan: one typed, frozen object per section, defaults filled in."""
 
-    @property
-    def robot(self) -> str:
-        return str(self[""]["robot"])
+    robot: str = setting(
+        robot_id(),
+        "katana-emu",
+        "robot id: names the Zenoh keys katana/<robot>/... and the recording",
+    )
+    bus: BusPlan = field(default_factory=BusPlan)
+    tracker: TrackerPlan = field(default_factory=TrackerPlan)
+    poses: PosesPlan = field(default_factory=PosesPlan)
+    motion: MotionPlan = field(default_factory=MotionPlan)
+    sampling: SamplingPlan = field(default_factory=SamplingPlan)
+    calibration: CalibrationPlan = field(default_factory=CalibrationPlan)
+    write_back: WriteBackPlan = field(default_factory=WriteBackPlan)
+    verification: VerificationPlan = field(default_factory=VerificationPlan)
+    output: OutputPlan = field(default_factory=OutputPlan)
+    zenoh: ZenohPlan = field(default_factory=ZenohPlan)
+
+    def __getitem__(self, section: str) -> Any:
+        """Transitional (issue 11): ``plan["motion"]`` is ``plan.motion``."""
+        if section not in SECTIONS:
+            raise KeyError(section)
+        return getattr(self, section)
 
     def document(self) -> dict[str, Any]:
-        """The plan as a YAML-ready mapping (top-level keys unnested), valid input again."""
-        doc: dict[str, Any] = dict(self[""])
-        doc.update({section: dict(values) for section, values in self.items() if section})
+        """The plan as a YAML-ready mapping, valid input again."""
+        doc: dict[str, Any] = {"robot": self.robot}
+        doc.update({name: getattr(self, name).document() for name in SECTIONS})
         return doc
+
+
+#: The plan's schema as data: the validator, the defaults and the key reference come from it.
+SCHEMA: dict[str, list[Key]] = {"": keys_of(Plan)} | {
+    name: keys_of(section) for name, section in SECTIONS.items()
+}
 
 
 Schema = dict[str, list[Key]]
@@ -471,7 +562,7 @@ def check_sections(schema: Schema, doc: Any, where: str) -> dict[str, dict[str, 
     return checked
 
 
-def check_bus(bus: dict[str, Any], where: str) -> None:
+def check_bus(bus: Mapping[str, Any], where: str) -> None:
     """The network rule, for every config that names a bus."""
     if bus["kind"] == "can" and bus["interface"] == "udp_multicast":
         raise InputError(
@@ -491,42 +582,52 @@ def reference_table(schema: Schema) -> str:
 
 def validate(doc: Any, where: str = "plan") -> Plan:
     """Check a loaded plan document against ``SCHEMA``; every key gets a value."""
-    plan = Plan(check_sections(SCHEMA, doc, where))
+    checked = check_sections(SCHEMA, doc, where)
+    sections: dict[str, Any] = {
+        name: section(**{k: _frozen(v) for k, v in checked[name].items()})
+        for name, section in SECTIONS.items()
+    }
+    plan = Plan(robot=checked[""]["robot"], **sections)
     _cross_checks(plan, where)
     return plan
 
 
 def _cross_checks(plan: Plan, where: str) -> None:
-    poses, sampling = plan["poses"], plan["sampling"]
-    if poses["generator"] == "list" and not poses["file"]:
+    poses, sampling = plan.poses, plan.sampling
+    if poses.generator == "list" and not poses.file:
         raise InputError(
             f"{where}: poses.file: expected a CSV path when poses.generator is list, got null"
         )
-    if poses["generator"] == "optimal" and poses["candidates"] < 2 * poses["count"]:
+    if poses.generator == "optimal" and poses.candidates < 2 * poses.count:
         raise InputError(
             f"{where}: poses.candidates: expected at least twice poses.count "
-            f"({2 * poses['count']}) when poses.generator is optimal, got {poses['candidates']}"
+            f"({2 * poses.count}) when poses.generator is optimal, got {poses.candidates}"
         )
-    if sampling["min_frames"] > sampling["frames"]:
+    if sampling.min_frames > sampling.frames:
         raise InputError(
-            f"{where}: sampling.min_frames: expected at most sampling.frames ({sampling['frames']}), "
-            f"got {sampling['min_frames']}"
+            f"{where}: sampling.min_frames: expected at most sampling.frames ({sampling.frames}), "
+            f"got {sampling.min_frames}"
         )
-    if not 0.0 <= plan["calibration"]["holdout"] < 0.9:
+    if not 0.0 <= plan.calibration.holdout < 0.9:
         raise InputError(
-            f"{where}: calibration.holdout: expected a fraction in [0, 0.9), got {plan['calibration']['holdout']}"
+            f"{where}: calibration.holdout: expected a fraction in [0, 0.9), got {plan.calibration.holdout}"
         )
-    check_bus(plan["bus"], where)
+    check_bus(plan.bus, where)
 
 
 def load_plan(path: Path) -> Plan:
     """Read and validate a plan file. Input files it names (``bus.truth``, ``poses.file``) are
     found relative to the plan's folder; ``output.directory`` relative to where katanad runs."""
     plan = validate(read_yaml(path), str(path))
-    for section, name in (("bus", "truth"), ("poses", "file")):
-        if plan[section][name]:
-            plan[section][name] = str((path.parent / plan[section][name]).resolve())
-    return plan
+
+    def beside(name: str | None) -> str | None:
+        return str((path.parent / name).resolve()) if name else name
+
+    return replace(
+        plan,
+        bus=replace(plan.bus, truth=beside(plan.bus.truth)),
+        poses=replace(plan.poses, file=beside(plan.poses.file)),
+    )
 
 
 def reference() -> str:

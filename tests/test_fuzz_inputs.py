@@ -79,7 +79,7 @@ def test_plan_validation_never_crashes(doc: dict[str, Any]) -> None:
     except InputError as exc:
         assert str(exc).startswith("fuzz.yaml: ")
     else:
-        assert set(plan) == set(SCHEMA)
+        assert set(plan.document()) == {k.name for k in SCHEMA[""]} | (set(SCHEMA) - {""})
 
 
 @SETTINGS

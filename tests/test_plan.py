@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 from pathlib import Path
 
@@ -23,18 +24,31 @@ PLANS = ROOT / "config" / "plans"
 def test_shipped_plans_are_valid() -> None:
     demo = load_plan(PLANS / "demo.yaml")
     assert demo.robot == "katana-emu"
-    assert demo["bus"]["kind"] == "emulator"
-    assert Path(demo["bus"]["truth"]).is_file()  # resolved from the plan's folder
+    assert demo.bus.kind == "emulator"
+    assert demo.bus.truth is not None and Path(demo.bus.truth).is_file()  # beside the plan
     lab = load_plan(PLANS / "lab-katana450.yaml")
-    assert lab["bus"]["interface"] == "socketcan"
-    assert lab["zenoh"]["multicast_scouting"] is False
+    assert lab.bus.interface == "socketcan"
+    assert lab.zenoh.multicast_scouting is False
 
 
 def test_defaults_fill_every_key() -> None:
     plan = validate({})
+    assert {k.name for k in SCHEMA[""]} == {"robot"}
     for section, keys in SCHEMA.items():
-        assert set(plan[section]) == {k.name for k in keys}
-    assert plan["poses"]["count"] == 118
+        if section:
+            assert set(getattr(plan, section).document()) == {k.name for k in keys}
+    assert plan.poses.count == 118
+    assert plan.tracker.base_translation_mm == (55.0, 55.0, 201.5)
+
+
+def test_a_plan_is_typed_frozen_and_its_document_is_valid_input_again() -> None:
+    plan = validate({"robot": "katana-x", "motion": {"velocity_deg_s": [10, 20, 30, 40, 50]}})
+    assert plan.motion.velocity_deg_s == (10.0, 20.0, 30.0, 40.0, 50.0)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        plan.motion.settle_s = 3.0  # type: ignore[misc]
+    doc = plan.document()
+    assert doc["motion"]["velocity_deg_s"] == [10.0, 20.0, 30.0, 40.0, 50.0]  # YAML-ready lists
+    assert validate(yaml.safe_load(yaml.safe_dump(doc))) == plan
 
 
 def test_key_reference_is_up_to_date() -> None:

@@ -15,6 +15,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -178,7 +179,7 @@ def test_stop_during_a_long_move_halts_within_2_s_and_resume_completes(tmp_path:
     assert events(tmp_path / "c")[-1] == "interrupted"
     # Resumable: the same directory, at full speed, ends done with every pose.
     campaign = Campaign.resume(tmp_path / "c", echo=lambda _: None)
-    campaign.plan["bus"]["speed"] = 0
+    campaign.plan = replace(campaign.plan, bus=replace(campaign.plan.bus, speed=0))
     outcome = campaign.run()
     assert outcome.status == "done" and outcome.poses_measured == 40
 

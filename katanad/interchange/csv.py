@@ -68,7 +68,8 @@ def _load(path: Path, required: tuple[str, ...]) -> _Columns:
     header = tuple(h.strip() for h in rows[0])
     missing = [c for c in required if c not in header]
     if missing:
-        separator = next((name for s, name in _SEPARATORS.items() if s in rows[0][0]), None)
+        first = rows[0][0] if rows[0] else ""
+        separator = next((name for s, name in _SEPARATORS.items() if s in first), None)
         if len(header) == 1 and separator is not None:
             raise InputError(
                 f"{path}: row 1 (header): the columns are separated by {separator}; "

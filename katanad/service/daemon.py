@@ -578,19 +578,21 @@ class Service:
         given["zenoh"] = {"enabled": True}
         plan = validate(given, "plan")
         data = Path(os.path.realpath(self.config.data_directory))
-        if plan["poses"]["generator"] == "list":
-            self._admit_poses_file(plan, data)
+        if plan.poses.generator == "list":
+            plan = self._admit_poses_file(plan, data)
         output = _confined(data, plan["output"]["directory"])
         if output is None:
             raise InputError(
                 f"plan: output.directory: {json.dumps(plan['output']['directory'])} leaves the "
                 f"service's data directory {data}; campaigns are kept under it"
             )
-        plan["output"]["directory"] = str(output)
+        plan = dataclasses.replace(
+            plan, output=dataclasses.replace(plan.output, directory=str(output))
+        )
         notes.append(f"output.directory: {output}")
         return plan, notes
 
-    def _admit_poses_file(self, plan: Plan, data: Path) -> None:
+    def _admit_poses_file(self, plan: Plan, data: Path) -> Plan:
         """``poses.file``, confined like the output, and loaded now, so that a bad file is
         refused before anything moves. Its errors quote the file's cells: they are replaced by
         one that does not, since the reply goes to whoever asked."""
@@ -604,7 +606,7 @@ class Service:
             )
         if not real.is_file():
             raise InputError(f"{where}: no such file under the service's data directory {data}")
-        plan["poses"]["file"] = str(real)
+        plan = dataclasses.replace(plan, poses=dataclasses.replace(plan.poses, file=str(real)))
         try:
             plan_poses(plan)
         except InputError:
@@ -612,6 +614,7 @@ class Service:
                 f"{where}: not a usable pose list (a CSV with columns q1..q5 in degrees within "
                 "the joint limits); `katanad poses` on the service's machine says what is wrong"
             ) from None
+        return plan
 
     def _campaign_directory(self, plan: Plan) -> Path:
         stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
