@@ -16,9 +16,10 @@ import pytest
 
 from katanad.drivers.emulator.arm import ArmEmulator
 from katanad.drivers.emulator.socketcand import SocketcandServer
-from katanad.drivers.emulator.truth import Truth
 from katanad.drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
-from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
+from katanad.emulation.physics import TruthPhysics
+from katanad.emulation.truth import Truth
+from katanad.kinematics.model import PAPER_TABLE2, FloatArray, parameters_from_mapping
 
 TRANSPORTS = ("virtual", "socketcand")
 HEARTBEAT_MS = 100
@@ -39,12 +40,17 @@ class Rig:
     arms: list[KatanaArm] = field(default_factory=list)
 
     def __post_init__(self) -> None:
+        self.physics = TruthPhysics(self.truth)
         self.emulator = self._power_on()
         if self.transport == "socketcand":
             self.server = SocketcandServer(self.channel)
 
     def _power_on(self) -> ArmEmulator:
-        return ArmEmulator(self.channel, self.truth, speed=self.speed, state_dir=self.state_dir)
+        return ArmEmulator(self.channel, self.physics, speed=self.speed, state_dir=self.state_dir)
+
+    def true_joint_angles(self) -> FloatArray:
+        """The joints' real angles (model degrees) as the emulated arm stands now."""
+        return self.physics.joint_angles(*self.emulator.motor_state())
 
     @property
     def bus(self) -> BusConfig:

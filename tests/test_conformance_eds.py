@@ -23,6 +23,7 @@ from katanad.drivers.emulator.arm import ArmEmulator
 from katanad.drivers.katana import cia402 as co
 from katanad.drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
 from katanad.drivers.katana.errors import FollowingError
+from katanad.emulation.physics import TruthPhysics
 from katanad.protocols.katana450 import GRIPPER_EDS, JOINT_EDS
 
 BIN = Path(sys.executable).parent
@@ -152,7 +153,7 @@ def _remote(channel: str, node_id: int) -> tuple[canopen.Network, canopen.Remote
 
 def test_supported_drive_modes_are_the_modes_the_drive_accepts(tmp_path: Path) -> None:
     channel = f"katanad-test-modes-{uuid.uuid4().hex}"
-    with ArmEmulator(channel, speed=0, state_dir=tmp_path):
+    with ArmEmulator(channel, TruthPhysics(), speed=0, state_dir=tmp_path):
         network, node = _remote(channel, 2)
         try:
             supported = node.sdo[0x6502].raw
@@ -179,7 +180,7 @@ def test_emcy_arrives_on_the_cob_id_the_node_declares(tmp_path: Path) -> None:
             emcy.append(message)
             got.set()
 
-    with ArmEmulator(channel, speed=0, state_dir=tmp_path) as emulator:
+    with ArmEmulator(channel, TruthPhysics(), speed=0, state_dir=tmp_path) as emulator:
         network, node = _remote(channel, 3)
         try:
             declared = node.sdo[0x1014].raw

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 
 from katanad.arm.coding import COUNTS_PER_MODEL_DEG, counts_to_model
-from katanad.campaign.hardware import emulator_truth
 from katanad.drivers.emulator.arm import ArmEmulator
-from katanad.drivers.emulator.truth import Truth, load_truth
 from katanad.drivers.errors import DriverInputError
 from katanad.drivers.katana import cia402 as co
+from katanad.emulation.physics import TruthPhysics
+from katanad.emulation.truth import emulator_truth, load_truth
 from katanad.errors import InputError
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import INDEX, NOMINAL, PAPER_TABLE2, parameters_from_mapping
@@ -68,7 +68,7 @@ def test_bad_truth_file_is_named(tmp_path: Path, text: str, message: str) -> Non
 def test_true_pose_uses_the_truth_and_the_physical_angle(rig: Rig) -> None:
     arm = rig.connect()
     read = arm.move_to(TARGET).q_deg
-    q_true = rig.emulator.true_joint_angles()
+    q_true = rig.true_joint_angles()
     assert np.all(np.abs(q_true - TARGET) <= 3 * COUNT_DEG)  # held within a few counts
     assert np.all(np.abs(q_true - read) <= COUNT_DEG)  # the encoder quantises it
     position, rotation = rig.emulator.true_tool_pose()
@@ -86,9 +86,9 @@ def test_backlash_depends_on_the_approach_direction(make_rig: RigFactory) -> Non
     rig = make_rig(truth=truth)
     arm = rig.connect()
     arm.move_to(TARGET - 5.0)
-    from_below = (arm.move_to(TARGET).q_deg, rig.emulator.true_joint_angles())
+    from_below = (arm.move_to(TARGET).q_deg, rig.true_joint_angles())
     arm.move_to(TARGET + 5.0)
-    from_above = (arm.move_to(TARGET).q_deg, rig.emulator.true_joint_angles())
+    from_above = (arm.move_to(TARGET).q_deg, rig.true_joint_angles())
     read_shift = from_above[0] - from_below[0]
     true_shift = from_above[1] - from_below[1]
     assert np.all(np.abs(read_shift) <= 4 * COUNT_DEG)  # the encoder sees the motor: no play
@@ -103,7 +103,7 @@ def test_gravity_deflection_scales_with_the_tool_mass(make_rig: RigFactory) -> N
         rig = make_rig(truth=truth)
         rig.connect().move_to(TARGET)
         motor = counts_to_model([rig.emulator.drives[j].physical() for j in co.JOINT_NODES])
-        deflections.append(rig.emulator.true_joint_angles() - motor)
+        deflections.append(rig.true_joint_angles() - motor)
     light, heavy = deflections
     compliant = base.compliance_deg_per_nm > 0
     assert np.all(np.abs(light[compliant]) > 1e-4)
@@ -124,7 +124,7 @@ def test_link_parameters_persist_only_after_a_store(tmp_path: Path) -> None:
     channel = f"katanad-test-nvm-{tmp_path.name}"
     a2 = (co.LINK_PARAMETERS, 2)
     for stored in (False, True):
-        with ArmEmulator(channel, Truth(), speed=0, state_dir=tmp_path):
+        with ArmEmulator(channel, TruthPhysics(), speed=0, state_dir=tmp_path):
             network, node = _remote(channel, 3)
             node.sdo[a2[0]][a2[1]].raw = 190.25
             if stored:
@@ -132,7 +132,7 @@ def test_link_parameters_persist_only_after_a_store(tmp_path: Path) -> None:
                     node.sdo[co.STORE_PARAMETERS][1].raw = 0x12345678  # not "save"
                 node.sdo[co.STORE_PARAMETERS][1].raw = co.SAVE_SIGNATURE
             network.disconnect()
-        with ArmEmulator(channel, Truth(), speed=0, state_dir=tmp_path):
+        with ArmEmulator(channel, TruthPhysics(), speed=0, state_dir=tmp_path):
             network, node = _remote(channel, 3)
             assert node.sdo[a2[0]][a2[1]].raw == (190.25 if stored else 190.0)
             network.disconnect()
@@ -140,7 +140,7 @@ def test_link_parameters_persist_only_after_a_store(tmp_path: Path) -> None:
 
 def test_emulator_close_leaves_no_thread(tmp_path: Path) -> None:
     before = set(threading.enumerate())
-    ArmEmulator(f"katanad-test-threads-{tmp_path.name}", speed=0).close()
+    ArmEmulator(f"katanad-test-threads-{tmp_path.name}", TruthPhysics(), speed=0).close()
     assert set(threading.enumerate()) == before
 
 
@@ -164,7 +164,7 @@ def test_drive_clips_targets_and_refuses_unsupported_modes(rig: Rig) -> None:
 def test_corrupt_memory_file_is_named(tmp_path: Path) -> None:
     (tmp_path / "katana-nvm.json").write_text("{not json")
     with pytest.raises(DriverInputError, match=r"katana-nvm\.json"):
-        ArmEmulator(f"katanad-test-corrupt-{tmp_path.name}", state_dir=tmp_path)
+        ArmEmulator(f"katanad-test-corrupt-{tmp_path.name}", TruthPhysics(), state_dir=tmp_path)
 
 
 def test_the_built_in_default_truth_is_the_shipped_table2_file() -> None:

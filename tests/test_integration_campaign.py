@@ -22,7 +22,7 @@ from emulator_process import emulator_process
 
 from katanad.campaign.hardware import connect
 from katanad.campaign.verify import verification_targets, verify
-from katanad.drivers.emulator.truth import load_truth
+from katanad.emulation.truth import load_truth
 from katanad.plan import validate
 from katanad.recording.reader import read_recording
 

@@ -19,29 +19,30 @@ import yaml
 from campaign_plans import TRUTH, small_plan
 from cli import run_katanad
 
-from katanad.campaign.hardware import Hardware, connect
+from katanad.campaign.hardware import Emulators, connect, start_emulators
 from katanad.campaign.lock import RobotLock
 from katanad.campaign.runner import Campaign, Outcome
 from katanad.drivers.emulator.arm import ArmEmulator
-from katanad.drivers.emulator.truth import load_truth
 from katanad.drivers.katana.arm import BusConfig, KatanaArm
+from katanad.emulation.physics import TruthPhysics
+from katanad.emulation.truth import load_truth
 from katanad.plan import Plan
 from katanad.recording.reader import read_recording
 
-Injector = Callable[[Hardware, int], None]
+Injector = Callable[[Emulators, int], None]
 
 
 def run_with_fault(plan: Plan, directory: Path, inject: Injector) -> tuple[Outcome, dict[int, str]]:
-    """Run ``plan``; ``inject(hw, pose)`` is called as each pose completes. Returns the outcome
-    and the CiA 402 state each emulated drive is left in ("quick_stop": it holds)."""
+    """Run ``plan``; ``inject(emulators, pose)`` is called as each pose completes. Returns the
+    outcome and the CiA 402 state each emulated drive is left in ("quick_stop": it holds)."""
 
     def progress(p: dict[str, Any]) -> None:
         if p["phase"] == "acquiring":
-            inject(hw, p["pose"])
+            inject(emulators, p["pose"])
 
-    with connect(plan) as hw:
+    with start_emulators(plan) as emulators, connect(plan, emulators) as hw:
         outcome = Campaign(plan, directory, progress=progress, echo=lambda _: None).run(hw)
-        states = {joint: drive.state for joint, drive in hw.emulator.drives.items()}
+        states = {joint: drive.state for joint, drive in emulators.arm.drives.items()}
     return outcome, states
 
 
@@ -52,9 +53,9 @@ def events(directory: Path) -> list[dict[str, Any]]:
 def test_tracker_dropping_the_connection_is_reconnected_and_the_pose_measured(
     tmp_path: Path,
 ) -> None:
-    def drop(hw: Hardware, pose: int) -> None:
+    def drop(emulators: Emulators, pose: int) -> None:
         if pose in (5, 20):
-            hw.tracker_emulator.disconnect_clients()
+            emulators.tracker.disconnect_clients()
 
     outcome, _ = run_with_fault(small_plan(verification={"enabled": False}), tmp_path / "c", drop)
     assert outcome.status == "done" and outcome.skipped == []
@@ -62,9 +63,9 @@ def test_tracker_dropping_the_connection_is_reconnected_and_the_pose_measured(
 
 
 def test_tracker_that_does_not_come_back_interrupts_a_resumable_campaign(tmp_path: Path) -> None:
-    def kill(hw: Hardware, pose: int) -> None:
+    def kill(emulators: Emulators, pose: int) -> None:
         if pose == 12:
-            hw.tracker_emulator.stop()
+            emulators.tracker.stop()
 
     outcome, states = run_with_fault(
         small_plan(verification={"enabled": False}), tmp_path / "c", kill
@@ -79,8 +80,8 @@ def test_tracker_that_does_not_come_back_interrupts_a_resumable_campaign(tmp_pat
 
 
 def test_occluded_markers_retry_then_skip_the_pose(tmp_path: Path) -> None:
-    def occlude(hw: Hardware, pose: int) -> None:
-        emu = hw.tracker_emulator
+    def occlude(emulators: Emulators, pose: int) -> None:
+        emu = emulators.tracker
         hidden = frozenset({0}) if pose == 10 else frozenset()
         emu.config = dataclasses.replace(emu.config, occluded_markers=hidden)
 
@@ -95,9 +96,9 @@ def test_occluded_markers_retry_then_skip_the_pose(tmp_path: Path) -> None:
 
 
 def test_lost_heartbeat_stops_the_campaign_with_the_arm_holding(tmp_path: Path) -> None:
-    def silence(hw: Hardware, pose: int) -> None:
+    def silence(emulators: Emulators, pose: int) -> None:
         if pose == 8:
-            hw.emulator.silence(3)
+            emulators.arm.silence(3)
             time.sleep(1.0)  # > 3 heartbeat periods (250 ms)
 
     outcome, states = run_with_fault(small_plan(), tmp_path / "c", silence)
@@ -111,9 +112,9 @@ def test_lost_heartbeat_stops_the_campaign_with_the_arm_holding(tmp_path: Path) 
 
 @pytest.mark.parametrize("policy", ["abort", "skip-pose"])
 def test_collision_follows_the_plan_policy(tmp_path: Path, policy: str) -> None:
-    def collide(hw: Hardware, pose: int) -> None:
+    def collide(emulators: Emulators, pose: int) -> None:
         if pose == 6:
-            hw.emulator.force_following_error(2)
+            emulators.arm.force_following_error(2)
 
     plan = small_plan(motion={"on_collision": policy}, verification={"enabled": False})
     outcome, states = run_with_fault(plan, tmp_path / policy, collide)
@@ -130,12 +131,12 @@ def test_collision_follows_the_plan_policy(tmp_path: Path, policy: str) -> None:
 def test_lost_frames_on_the_bus_are_retried_and_the_data_is_right(tmp_path: Path) -> None:
     dropped = []
 
-    def lose(hw: Hardware, pose: int) -> None:
+    def lose(emulators: Emulators, pose: int) -> None:
         node = 1 + pose % 5
-        hw.emulator.drop_frames(0x180 + node, 1)  # a position TPDO at every pose
+        emulators.arm.drop_frames(0x180 + node, 1)  # a position TPDO at every pose
         dropped.append(1)
         if pose % 8 == 0:  # and now and then an SDO response (moves need none: the next one
-            hw.emulator.drop_frames(0x580 + node, 1)  # is the write-back's)
+            emulators.arm.drop_frames(0x580 + node, 1)  # is the write-back's)
             dropped.append(1)
 
     plan = small_plan()  # with write-back and verification: SDOs and moves after the losses
@@ -148,9 +149,9 @@ def test_lost_frames_on_the_bus_are_retried_and_the_data_is_right(tmp_path: Path
 
 def test_failed_write_on_one_node_is_rolled_back(tmp_path: Path) -> None:
     plan = small_plan(verification={"enabled": False})
-    with connect(plan) as hw:
+    with start_emulators(plan) as emulators, connect(plan, emulators) as hw:
         before = hw.arm.read_model()
-        hw.emulator.refuse_sdo_write(4, 0x2100)
+        emulators.arm.refuse_sdo_write(4, 0x2100)
         outcome = Campaign(plan, tmp_path / "c", echo=lambda _: None).run(hw)
         after = hw.arm.read_model()
     assert outcome.status == "failed" and not outcome.written
@@ -162,10 +163,10 @@ def test_failed_write_on_one_node_is_rolled_back(tmp_path: Path) -> None:
 
 def test_restart_between_write_and_store_keeps_the_old_set(tmp_path: Path) -> None:
     state = tmp_path / "nvm"
-    truth = load_truth(TRUTH)
+    physics = TruthPhysics(load_truth(TRUTH))
     channel = f"restart-{os.getpid()}"
     with (
-        ArmEmulator(channel, truth, speed=0, state_dir=state),
+        ArmEmulator(channel, physics, speed=0, state_dir=state),
         KatanaArm(BusConfig("virtual", channel)) as arm,
     ):
         old = arm.read_model()
@@ -178,7 +179,7 @@ def test_restart_between_write_and_store_keeps_the_old_set(tmp_path: Path) -> No
         for node in range(1, 7):
             arm._write_node_model(node, _records(newer)[node], 1_800_000_100, 8)
     with (
-        ArmEmulator(channel, truth, speed=0, state_dir=state),
+        ArmEmulator(channel, physics, speed=0, state_dir=state),
         KatanaArm(BusConfig("virtual", channel)) as arm,
     ):
         after = arm.read_model()
@@ -259,11 +260,11 @@ def test_unwritable_output_directory_is_refused_before_anything_moves(tmp_path: 
 
 def test_a_campaign_left_with_too_few_poses_fails_cleanly(tmp_path: Path) -> None:
     plan = small_plan(poses={"count": 20}, sampling={"frames": 8, "min_frames": 6, "retries": 0})
-    with connect(plan) as hw:
-        emu = hw.tracker_emulator
+    with start_emulators(plan) as emulators, connect(plan, emulators) as hw:
+        emu = emulators.tracker
         emu.config = dataclasses.replace(emu.config, occluded_markers=frozenset({0}))  # all poses
         outcome = Campaign(plan, tmp_path / "c", echo=lambda _: None).run(hw)
-        states = {drive.state for drive in hw.emulator.drives.values()}
+        states = {drive.state for drive in emulators.arm.drives.values()}
     assert outcome.status == "failed"
     assert "no completed pose" in outcome.message
     assert len(outcome.skipped) == 20

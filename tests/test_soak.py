@@ -17,33 +17,33 @@ import numpy as np
 import pytest
 from campaign_plans import small_plan
 
-from katanad.campaign.hardware import Hardware, connect
+from katanad.campaign.hardware import Emulators, connect, start_emulators
 from katanad.campaign.runner import Campaign
 from katanad.drivers.katana.cia402 import Status
 from katanad.recording.reader import read_recording
 
 pytestmark = pytest.mark.soak
 
-Fault = Callable[[Hardware], None]
+Fault = Callable[[Emulators], None]
 
 
-def _occlude(hw: Hardware) -> None:
-    emu = hw.tracker_emulator
+def _occlude(emulators: Emulators) -> None:
+    emu = emulators.tracker
     emu.config = dataclasses.replace(emu.config, occluded_markers=frozenset({1}))
 
 
-def _silence(hw: Hardware) -> None:
-    hw.emulator.silence(2)
+def _silence(emulators: Emulators) -> None:
+    emulators.arm.silence(2)
     time.sleep(1.0)  # > 3 heartbeat periods
 
 
 FAULTS: dict[str, Fault] = {
-    "tracker-drop": lambda hw: hw.tracker_emulator.disconnect_clients(),
+    "tracker-drop": lambda emu: emu.tracker.disconnect_clients(),
     "occlusion": _occlude,
-    "collision": lambda hw: hw.emulator.force_following_error(4),
+    "collision": lambda emu: emu.arm.force_following_error(4),
     "heartbeat": _silence,
-    "frame-loss": lambda hw: [hw.emulator.drop_frames(0x580 + n, 1) for n in range(1, 6)],
-    "stop-request": lambda hw: None,  # handled by the runner's stop event below
+    "frame-loss": lambda emu: [emu.arm.drop_frames(0x580 + n, 1) for n in range(1, 6)],
+    "stop-request": lambda emu: None,  # handled by the runner's stop event below
 }
 
 
@@ -51,9 +51,10 @@ class Injector:
     """Progress callback that fires one fault once, at the first pose measured from ``at`` on."""
 
     def __init__(
-        self, hw: Hardware, campaign: Campaign, name: str, at: int, counts: dict[str, int]
+        self, emulators: Emulators, campaign: Campaign, name: str, at: int, counts: dict[str, int]
     ) -> None:
-        self.hw, self.campaign, self.name, self.at, self.counts = hw, campaign, name, at, counts
+        self.emulators, self.campaign = emulators, campaign
+        self.name, self.at, self.counts = name, at, counts
         self.fired = False
 
     def __call__(self, progress: dict[str, Any]) -> None:
@@ -64,7 +65,7 @@ class Injector:
         if self.name == "stop-request":
             self.campaign.request_stop()
         else:
-            FAULTS[self.name](self.hw)
+            FAULTS[self.name](self.emulators)
 
 
 def test_campaigns_with_random_faults_lose_nothing(tmp_path: Path) -> None:
@@ -89,18 +90,18 @@ def test_campaigns_with_random_faults_lose_nothing(tmp_path: Path) -> None:
         while done["status"] != "done":
             name = schedule.pop(0) if schedule else "stop-request"
             at = int(rng.integers(1, 20))
-            with connect(plan) as hw:
+            with start_emulators(plan) as emulators, connect(plan, emulators) as hw:
                 campaign = (
                     Campaign.resume(directory, echo=lambda _: None)
                     if directory.exists()
                     else Campaign(plan, directory, echo=lambda _: None)
                 )
 
-                campaign.on_progress = Injector(hw, campaign, name, at, injected)
+                campaign.on_progress = Injector(emulators, campaign, name, at, injected)
                 outcome = campaign.run(hw)
                 runs += 1
                 # No joint left moving: every drive quick-stopped, or at rest on its target.
-                for drive in hw.emulator.drives.values():
+                for drive in emulators.arm.drives.values():
                     assert (
                         drive.state in ("quick_stop", "fault")
                         or drive.statusword() & Status.TARGET_REACHED

@@ -23,7 +23,7 @@ import pytest
 import yaml
 from campaign_plans import TRUTH, small_plan
 
-from katanad.campaign.hardware import Hardware, connect
+from katanad.campaign.hardware import Hardware, connect, start_emulators
 from katanad.campaign.runner import Campaign, Outcome
 from katanad.drivers.tracker import FrameSource, TrackerFrame
 from katanad.plan import Plan
@@ -103,7 +103,7 @@ def run_and_stop(
     """Run ``plan``; ask for a stop ``delay_s`` after the first progress/event payload for which
     ``when`` holds (or at the ``frame``-th tracker frame after it, or as the write-back starts)."""
     requested: list[float] = []
-    with connect(plan) as hw:
+    with start_emulators(plan) as emulators, connect(plan, emulators) as hw:
         tracker = StopOnFrame(hw.tracker, frame or 0)
         campaign = Campaign(
             plan,
@@ -143,7 +143,7 @@ def run_and_stop(
         if tracker.requested_at is not None:
             requested.append(tracker.requested_at)
         assert requested, "the stop was never requested: the phase was not reached"
-        states = {joint: drive.state for joint, drive in hw.emulator.drives.items()}
+        states = {joint: drive.state for joint, drive in emulators.arm.drives.items()}
         moving = joints_moving(hw)
     return Stopped(outcome, ended - requested[0], states, moving)
 

@@ -9,22 +9,24 @@ import numpy as np
 
 from katanad.drivers.emulator.arm import ArmEmulator
 from katanad.drivers.emulator.tracker import TrackerEmulator, TrackerEmulatorConfig
-from katanad.drivers.emulator.truth import Truth
 from katanad.drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
 from katanad.drivers.tracker.ndi_client import NdiClient
 from katanad.drivers.tracker.sampling import SamplingCriteria, sample_pose
 from katanad.drivers.tracker.transform import PAPER_BASE
+from katanad.emulation.physics import TruthPhysics
+from katanad.emulation.truth import Truth
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import NOMINAL, PAPER_TABLE2, parameters_from_mapping
 
 TRUTH = Truth(params=parameters_from_mapping(PAPER_TABLE2), name="paper-table2")
+PHYSICS = TruthPhysics(TRUTH)
 POSES = np.array([[35.0, 60.0, -45.0, 20.0, -90.0], [-80.0, 20.0, 70.0, -60.0, 120.0]])
 
 
 def test_tracker_reports_the_moved_arm_where_the_truth_model_puts_it() -> None:
     channel = f"katanad-test-tracker-{uuid.uuid4().hex}"
     with (
-        ArmEmulator(channel, TRUTH, speed=0) as emulator,
+        ArmEmulator(channel, PHYSICS, speed=0) as emulator,
         TrackerEmulator(emulator, TrackerEmulatorConfig(rate_hz=1000.0)) as tracker,
         NdiClient("127.0.0.1", tracker.port, timeout_s=1.0) as client,
     ):
@@ -34,7 +36,8 @@ def test_tracker_reports_the_moved_arm_where_the_truth_model_puts_it() -> None:
             for q in POSES:
                 read = arm.move_to(q).q_deg
                 sample = sample_pose(client, PAPER_BASE, SamplingCriteria(frames=30))
-                truth = forward_kinematics(emulator.true_joint_angles()[None], TRUTH.params)
+                q_true = PHYSICS.joint_angles(*emulator.motor_state())
+                truth = forward_kinematics(q_true[None], TRUTH.params)
                 # 30 frames of sigma 0.01 mm / sqrt(3): 5 sigma of the mean is about 0.005 mm,
                 # plus the encoder-quantisation of the true angles.
                 np.testing.assert_allclose(sample.position, truth.position[0], atol=0.01)

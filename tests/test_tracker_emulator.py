@@ -11,11 +11,8 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import pytest
 
-from katanad.drivers.emulator.tracker import (
-    KinematicPoseSource,
-    TrackerEmulator,
-    TrackerEmulatorConfig,
-)
+from katanad.drivers.emulator.pose_source import JointPoseSource
+from katanad.drivers.emulator.tracker import TrackerEmulator, TrackerEmulatorConfig
 from katanad.drivers.tracker.connection import Connection
 from katanad.drivers.tracker.errors import (
     InsufficientFramesError,
@@ -36,6 +33,7 @@ from katanad.drivers.tracker.ndi import (
 from katanad.drivers.tracker.ndi_client import NdiClient
 from katanad.drivers.tracker.sampling import SamplingCriteria, sample_pose
 from katanad.drivers.tracker.transform import PAPER_BASE, tracker_to_base
+from katanad.emulation.physics import model_pose_source
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
 
@@ -51,8 +49,8 @@ def no_thread_left_behind() -> Iterator[None]:
 
 
 @pytest.fixture
-def arm() -> KinematicPoseSource:
-    return KinematicPoseSource(TRUTH, np.array([10.0, 40.0, -30.0, 20.0, 15.0]))
+def arm() -> JointPoseSource:
+    return model_pose_source(TRUTH, np.array([10.0, 40.0, -30.0, 20.0, 15.0]))
 
 
 def ndi(emulator: TrackerEmulator) -> NdiClient:
@@ -94,7 +92,7 @@ class RawNdi:
         return caught.value.code
 
 
-def test_ndi_setup_sequence_and_its_errors(arm: KinematicPoseSource) -> None:
+def test_ndi_setup_sequence_and_its_errors(arm: JointPoseSource) -> None:
     with TrackerEmulator(arm, FAST) as emulator:
         raw = RawNdi(emulator.port)
         assert raw.error("PHSR", "00") == 0x10  # INIT first
@@ -126,7 +124,7 @@ def test_ndi_setup_sequence_and_its_errors(arm: KinematicPoseSource) -> None:
 
 @pytest.mark.parametrize("make_client", [ndi, markers], ids=["ndi", "jsonl"])
 def test_moving_the_arm_moves_the_reported_tool_to_the_truth_pose(
-    arm: KinematicPoseSource, make_client: ClientFactory
+    arm: JointPoseSource, make_client: ClientFactory
 ) -> None:
     configurations = np.array(
         [[0, 0, 0, 0, 0], [30, 60, -40, 30, -90], [-120, 10, 80, -100, 150], [90, 95, -120, 0, 0]],
@@ -145,7 +143,7 @@ def test_moving_the_arm_moves_the_reported_tool_to_the_truth_pose(
             assert sample.invalid == 0 and sample.count >= 28  # an outlier is possible
 
 
-def test_raw_markers_are_where_the_geometry_puts_them(arm: KinematicPoseSource) -> None:
+def test_raw_markers_are_where_the_geometry_puts_them(arm: JointPoseSource) -> None:
     config = dataclasses.replace(FAST, noise_sigma_mm=0.0)
     with TrackerEmulator(arm, config) as emulator, markers(emulator) as client:
         frame = client.read_markers(1.0)
@@ -156,7 +154,7 @@ def test_raw_markers_are_where_the_geometry_puts_them(arm: KinematicPoseSource) 
 
 @pytest.mark.parametrize("sigma", [0.01, 0.05])
 def test_measured_noise_of_200_frames_matches_the_configured_sigma(
-    arm: KinematicPoseSource, sigma: float
+    arm: JointPoseSource, sigma: float
 ) -> None:
     # The fit RMS limit scales with the noise, or large-sigma frames would be rejected.
     config = dataclasses.replace(FAST, noise_sigma_mm=sigma, max_fit_rms_mm=10 * sigma)
@@ -173,7 +171,7 @@ def test_measured_noise_of_200_frames_matches_the_configured_sigma(
     assert sample.count == 200
 
 
-def test_a_hidden_marker_makes_every_frame_invalid(arm: KinematicPoseSource) -> None:
+def test_a_hidden_marker_makes_every_frame_invalid(arm: JointPoseSource) -> None:
     config = dataclasses.replace(FAST, occluded_markers=frozenset({1}))
     with TrackerEmulator(arm, config) as emulator:
         with markers(emulator) as raw:
@@ -191,7 +189,7 @@ def test_a_hidden_marker_makes_every_frame_invalid(arm: KinematicPoseSource) -> 
 
 @pytest.mark.parametrize("make_client", [ndi, markers], ids=["ndi", "jsonl"])
 def test_random_occlusion_is_rejected_frame_by_frame(
-    arm: KinematicPoseSource, make_client: ClientFactory
+    arm: JointPoseSource, make_client: ClientFactory
 ) -> None:
     config = dataclasses.replace(FAST, occlusion_probability=0.1)  # 27 % of frames lose one
     criteria = SamplingCriteria(frames=150, min_good_fraction=0.5)
@@ -203,7 +201,7 @@ def test_random_occlusion_is_rejected_frame_by_frame(
     np.testing.assert_allclose(sample.position, position, atol=0.006)
 
 
-def test_dropped_frames_leave_gaps_in_the_frame_numbers(arm: KinematicPoseSource) -> None:
+def test_dropped_frames_leave_gaps_in_the_frame_numbers(arm: JointPoseSource) -> None:
     config = dataclasses.replace(FAST, drop_probability=0.3)
     with TrackerEmulator(arm, config) as emulator, markers(emulator) as client:
         sample = sample_pose(client, PAPER_BASE, SamplingCriteria(frames=200))
@@ -213,7 +211,7 @@ def test_dropped_frames_leave_gaps_in_the_frame_numbers(arm: KinematicPoseSource
 
 @pytest.mark.parametrize("make_client", [ndi, markers], ids=["ndi", "jsonl"])
 def test_a_tracker_that_drops_every_frame_gives_a_pose_with_too_few_frames(
-    arm: KinematicPoseSource, make_client: ClientFactory
+    arm: JointPoseSource, make_client: ClientFactory
 ) -> None:
     config = dataclasses.replace(FAST, drop_probability=1.0)
     criteria = SamplingCriteria(frames=20, timeout_s=0.3)
@@ -229,7 +227,7 @@ def test_a_tracker_that_drops_every_frame_gives_a_pose_with_too_few_frames(
 
 @pytest.mark.parametrize("make_client", [ndi, markers], ids=["ndi", "jsonl"])
 def test_client_reconnects_when_the_tracker_cuts_the_connection_mid_stream(
-    arm: KinematicPoseSource, make_client: ClientFactory
+    arm: JointPoseSource, make_client: ClientFactory
 ) -> None:
     config = dataclasses.replace(FAST, disconnect_after_frames=15)
     with TrackerEmulator(arm, config) as emulator, make_client(emulator) as client:
@@ -243,7 +241,7 @@ def test_client_reconnects_when_the_tracker_cuts_the_connection_mid_stream(
 
 @pytest.mark.parametrize("make_client", [ndi, markers], ids=["ndi", "jsonl"])
 def test_disconnect_switch_cuts_open_connections(
-    arm: KinematicPoseSource, make_client: ClientFactory
+    arm: JointPoseSource, make_client: ClientFactory
 ) -> None:
     with TrackerEmulator(arm, FAST) as emulator, make_client(emulator) as client:
         assert client.next_frame(1.0).valid
@@ -253,7 +251,7 @@ def test_disconnect_switch_cuts_open_connections(
         assert client.connections == emulator.connections_accepted == 2
 
 
-def test_client_gives_up_after_the_bounded_reconnect_wait(arm: KinematicPoseSource) -> None:
+def test_client_gives_up_after_the_bounded_reconnect_wait(arm: JointPoseSource) -> None:
     emulator = TrackerEmulator(arm, FAST)
     emulator.start()
     client = NdiClient("127.0.0.1", emulator.port, timeout_s=0.5, reconnect_timeout_s=0.3)
@@ -292,7 +290,7 @@ def test_a_dead_socket_times_out_instead_of_hanging() -> None:
         stream.close()
 
 
-def test_stop_closes_every_connection_and_thread(arm: KinematicPoseSource) -> None:
+def test_stop_closes_every_connection_and_thread(arm: JointPoseSource) -> None:
     emulator = TrackerEmulator(arm, FAST)
     emulator.start()
     open_clients = [*clients(emulator), *clients(emulator)]
@@ -308,7 +306,7 @@ def test_stop_closes_every_connection_and_thread(arm: KinematicPoseSource) -> No
         client.close()  # the link is gone: TSTOP fails quietly, the socket closes
 
 
-def test_reconfiguring_a_running_emulator(arm: KinematicPoseSource) -> None:
+def test_reconfiguring_a_running_emulator(arm: JointPoseSource) -> None:
     with TrackerEmulator(arm, FAST) as emulator, markers(emulator) as client:
         assert client.next_frame(1.0).valid
         emulator.config = dataclasses.replace(emulator.config, occluded_markers=frozenset({0}))

@@ -31,6 +31,7 @@ from katanad.drivers.emulator.arm import ArmEmulator
 from katanad.drivers.emulator.socketcand import SocketcandServer
 from katanad.drivers.katana import cia402 as co
 from katanad.drivers.katana.arm import BusConfig, KatanaArm
+from katanad.emulation.physics import TruthPhysics
 from katanad.kinematics.model import NOMINAL
 from katanad.protocols.katana450 import JOINT_EDS
 
@@ -49,7 +50,7 @@ def _median_ms(fn: Callable[[], object], repeat: int) -> tuple[float, float, flo
 def _rig(transport: str, state: Path) -> Iterator[BusConfig]:
     channel = f"katanad-bench-{uuid.uuid4().hex}"
     with ExitStack() as stack:
-        stack.enter_context(ArmEmulator(channel, speed=0, state_dir=state))
+        stack.enter_context(ArmEmulator(channel, TruthPhysics(), speed=0, state_dir=state))
         if transport == "virtual":
             yield BusConfig("virtual", channel)
         else:

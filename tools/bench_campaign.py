@@ -34,7 +34,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -45,7 +45,7 @@ import yaml
 from bench_timing import Table, Timing
 from can.broadcastmanager import ThreadBasedCyclicSendTask
 
-from katanad.campaign.hardware import Hardware, connect
+from katanad.campaign.hardware import Emulators, Hardware, connect, start_emulators
 from katanad.campaign.runner import Campaign
 from katanad.drivers.emulator.tracker import TrackerEmulator
 from katanad.interchange.csv import write_measurements
@@ -118,12 +118,12 @@ def counting(channel: str) -> Iterator[FrameCounter]:
 # -- one campaign -----------------------------------------------------------------------------
 
 
-def _owner(thread: threading.Thread, hw: Hardware) -> str:
+def _owner(thread: threading.Thread, hw: Hardware, emulators: Emulators | None) -> str:
     """Who a thread works for: katanad (campaign thread, driver), an emulator, or the bench."""
     if thread is threading.main_thread():
         return "katanad: campaign thread"
     owner = getattr(getattr(thread, "_target", None), "__self__", None)
-    emulator = hw.emulator
+    emulator = None if emulators is None else emulators.arm
     if isinstance(owner, TrackerEmulator):
         return "tracker emulator"
     if emulator is not None and owner is emulator.network.notifier:
@@ -137,7 +137,7 @@ def _owner(thread: threading.Thread, hw: Hardware) -> str:
     return "other Python threads"
 
 
-def cpu_snapshot(hw: Hardware) -> dict[str, float]:
+def cpu_snapshot(hw: Hardware, emulators: Emulators | None) -> dict[str, float]:
     """CPU seconds used so far per owner (living threads), and by the whole process."""
     out: dict[str, float] = {"process": time.process_time()}
     for thread in threading.enumerate():
@@ -147,7 +147,7 @@ def cpu_snapshot(hw: Hardware) -> dict[str, float]:
             seconds = time.clock_gettime(time.pthread_getcpuclockid(thread.ident))
         except OSError:  # the thread has just ended
             continue
-        owner = _owner(thread, hw)
+        owner = _owner(thread, hw, emulators)
         out[owner] = out.get(owner, 0.0) + seconds
     return out
 
@@ -205,11 +205,15 @@ def run_campaign(
     """One in-process campaign in a temporary directory, with a mark at each progress report."""
     plan: Plan = validate(doc)
     stop = threading.Event()
-    with tempfile.TemporaryDirectory() as tmp, connect(plan) as hw:
+    with tempfile.TemporaryDirectory() as tmp, ExitStack() as stack:
+        emulators = None
+        if plan["bus"]["kind"] == "emulator":
+            emulators = stack.enter_context(start_emulators(plan))
+        hw = stack.enter_context(connect(plan, emulators))
         session = open_session(plan["zenoh"])
         telemetry = CampaignTelemetry(session, plan.robot)
         run = CampaignRun("", 0, 0.0)
-        channel = hw.emulator._bus.channel_id if count_frames else ""
+        channel = emulators.channel if count_frames and emulators is not None else ""
         with _maybe_counting(count_frames, channel) as counter:
 
             def progress(report: dict[str, Any]) -> None:
@@ -218,12 +222,12 @@ def run_campaign(
                 if report["phase"] == "acquiring" and (
                     not run.cpu or report["pose"] == report["poses"]
                 ):
-                    run.cpu.append(cpu_snapshot(hw))
+                    run.cpu.append(cpu_snapshot(hw, emulators))
                     if profile is not None:  # the steady acquisition only, this thread only
                         (profile.enable if len(run.cpu) == 1 else profile.disable)()
                 if stop_after is not None and report["pose"] == stop_after:
                     stop.set()
-                    run.cpu.append(cpu_snapshot(hw))
+                    run.cpu.append(cpu_snapshot(hw, emulators))
 
             campaign = Campaign(
                 plan,
@@ -262,7 +266,8 @@ def serve_emulators(doc: dict[str, Any]) -> None:
     from katanad.drivers.emulator.arm import ArmEmulator
     from katanad.drivers.emulator.socketcand import SocketcandServer
     from katanad.drivers.emulator.tracker import TrackerEmulatorConfig, frame_rate_for
-    from katanad.drivers.emulator.truth import load_truth
+    from katanad.emulation.physics import TruthPhysics
+    from katanad.emulation.truth import load_truth
 
     plan = validate(doc)
     channel = f"katanad-bench-{os.getpid()}"
@@ -270,7 +275,7 @@ def serve_emulators(doc: dict[str, Any]) -> None:
         rate_hz=frame_rate_for(0.0), geometry=marker_geometry(plan), base=base_transform(plan)
     )
     with (
-        ArmEmulator(channel, load_truth(plan["bus"]["truth"]), speed=0.0) as arm,
+        ArmEmulator(channel, TruthPhysics(load_truth(plan["bus"]["truth"])), speed=0.0) as arm,
         SocketcandServer(channel) as server,
         TrackerEmulator(arm, config) as tracker,
     ):

@@ -5,64 +5,28 @@ Frames come from a frame clock at ``rate_hz``. For frame k the emulator reads th
 configured base transform, places the markers, adds Gaussian noise per axis, occludes and drops as
 configured; the random draws of frame k come from a generator seeded with (seed, k), so every
 client sees the same frame k. JSONL clients get every delivered frame as it happens; NDI clients
-poll with BX and get the latest delivered frame fitted as a rigid body (translation = tool point,
-quaternion of the tool rotation, RMS of the fit). Both protocols share one port: a connection
-whose first line is a JSON object is a marker stream, anything else is NDI.
+poll with BX and get the latest delivered frame fitted as a rigid body (:mod:`.ndi_session`).
+Both protocols share one port: a connection whose first line is a JSON object is a marker
+stream, anything else is NDI.
 """
 
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import socket
 import threading
 import time
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Protocol, Self
+from typing import Self
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from katanad.kinematics.forward import forward_kinematics
-from katanad.kinematics.model import N_JOINTS, NOMINAL, FloatArray
-
-from ..tracker.errors import CrcError, RigidFitError, TrackerProtocolError
 from ..tracker.markers import MarkerFrame, encode_marker_line
-from ..tracker.ndi import (
-    HANDLE_DISABLED,
-    HANDLE_MISSING,
-    HANDLE_VALID,
-    PHSR_ALL,
-    PHSR_ENABLED,
-    PHSR_NOT_ENABLED,
-    PHSR_NOT_INITIALISED,
-    PHSR_TO_FREE,
-    PORT_ENABLED,
-    PORT_INITIALISED,
-    PORT_OCCUPIED,
-    BxHandle,
-    BxReply,
-    PortHandle,
-    decode_command,
-    encode_bx,
-    encode_error,
-    encode_phsr,
-    encode_reply,
-    parse_bx_options,
-)
-from ..tracker.rigid import (
-    DEFAULT_GEOMETRY,
-    DEFAULT_MAX_RMS_MM,
-    MarkerGeometry,
-    fit_tool_pose,
-)
-from ..tracker.transform import (
-    PAPER_BASE,
-    BaseTransform,
-    base_to_tracker,
-    rotation_to_tracker,
-)
+from ..tracker.rigid import DEFAULT_GEOMETRY, DEFAULT_MAX_RMS_MM, MarkerGeometry
+from ..tracker.transform import PAPER_BASE, BaseTransform, base_to_tracker, rotation_to_tracker
+from .ndi_session import NdiSession
+from .pose_source import PoseSource
 
 LOOPBACK = "127.0.0.1"
 #: A real optical tracker's frame rate, and the one an instant (speed 0) emulator serves: as
@@ -79,38 +43,6 @@ def frame_rate_for(speed: float) -> float:
 _POLL_S = 0.05  # how often blocked threads look at the stop flag
 _SEND_TIMEOUT_S = 2.0
 _MAX_COMMAND_BYTES = 1024
-
-
-class PoseSource(Protocol):
-    """Where the emulated tool really is: the arm emulator, or :class:`KinematicPoseSource`."""
-
-    def true_tool_pose(self) -> tuple[FloatArray, FloatArray]:
-        """Tool point (3,) in mm and rotation (3, 3), in the robot's nominal base frame."""
-        ...
-
-
-class KinematicPoseSource:
-    """The truth model at a settable joint configuration, for running without the arm emulator."""
-
-    def __init__(self, params: FloatArray = NOMINAL, q_deg: FloatArray | None = None) -> None:
-        self._params = np.array(params, dtype=float)
-        self._lock = threading.Lock()
-        self._q = np.zeros(N_JOINTS)
-        self.set_joints(np.zeros(N_JOINTS) if q_deg is None else q_deg)
-
-    def set_joints(self, q_deg: FloatArray) -> None:
-        """Move the (instantly moving) arm to joint angles ``q_deg`` (5,) in degrees."""
-        q = np.array(q_deg, dtype=float)
-        if q.shape != (N_JOINTS,):
-            raise ValueError(f"joint angles must be ({N_JOINTS},), got {q.shape}")
-        with self._lock:
-            self._q = q
-
-    def true_tool_pose(self) -> tuple[FloatArray, FloatArray]:
-        """Tool pose of the truth model at the current joints."""
-        with self._lock:
-            pose = forward_kinematics(self._q[None], self._params)
-        return pose.position[0], pose.rotation[0]
 
 
 @dataclass(frozen=True)
@@ -393,113 +325,14 @@ class TrackerEmulator:
             next_k += 1
 
     def _serve_ndi(self, session: _Session, first: bytes, buffer: bytearray) -> None:
-        state = _NdiState(self._config.handle)
+        state = NdiSession(self._config.handle)
         message: bytes | None = first
         while message is not None and not self._stop.is_set():
-            reply, is_frame = self._ndi_reply(state, message)
+            reply, is_frame = state.reply(
+                message, self._latest_frame, self._config.geometry, self._config.max_fit_rms_mm
+            )
             self._send(session, reply, is_frame)
             message = self._read_message(session.sock, buffer)
-
-    def _ndi_reply(self, state: _NdiState, line: bytes) -> tuple[bytes, bool]:
-        try:
-            command = decode_command(line)
-        except TrackerProtocolError as exc:
-            return encode_error(0x04 if isinstance(exc, CrcError) else 0x01), False
-        if command.name == "BX":
-            if not state.tracking:
-                return encode_error(0x0C), False
-            try:
-                options = parse_bx_options(command.params)
-            except TrackerProtocolError:
-                return encode_error(0x23), False
-            return encode_bx(self._bx_reply(state), options), True
-        return state.handle_setup(command.name, command.params), False
-
-    def _bx_reply(self, state: _NdiState) -> BxReply:
-        cfg = self._config
-        if state.port_status & PORT_ENABLED == 0:
-            return BxReply((BxHandle(state.handle, HANDLE_DISABLED),), 0)
-        made = self._latest_frame()
-        frame = made.frame if made is not None else 0  # 0: no frame delivered yet
-        missing = BxHandle(state.handle, HANDLE_MISSING, port_status=state.port_status, frame=frame)
-        if made is None:
-            return BxReply((missing,), 0)
-        try:
-            rotation, position, rms = fit_tool_pose(made.markers, cfg.geometry, cfg.max_fit_rms_mm)
-        except RigidFitError:
-            return BxReply((missing,), 0)
-        q = Rotation.from_matrix(rotation).as_quat(scalar_first=True)
-        valid = dataclasses.replace(
-            missing,
-            status=HANDLE_VALID,
-            quaternion=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-            translation=(float(position[0]), float(position[1]), float(position[2])),
-            rms=rms,
-        )
-        return BxReply((valid,), 0)
-
-
-class _NdiState:
-    """One NDI session's set-up state: INIT, the tool's port handle, tracking mode."""
-
-    def __init__(self, handle: int) -> None:
-        self.handle = handle
-        self.initialised = False
-        self.tracking = False
-        self.port_status = PORT_OCCUPIED
-
-    def handle_setup(self, name: str, params: str) -> bytes:
-        """The reply to a non-BX command."""
-        if name == "INIT":
-            self.initialised, self.tracking, self.port_status = True, False, PORT_OCCUPIED
-            return encode_reply("OKAY")
-        if name not in ("PHSR", "PINIT", "PENA", "TSTART", "TSTOP"):
-            return encode_error(0x01)
-        if not self.initialised:
-            return encode_error(0x10)
-        if name == "PHSR":
-            return self._phsr(params)
-        if name == "TSTART":
-            if self.tracking:
-                return encode_error(0x0C)
-            self.tracking = True
-            return encode_reply("OKAY")
-        if name == "TSTOP":
-            self.tracking = False
-            return encode_reply("OKAY")
-        if self.tracking:  # PINIT and PENA are set-up mode commands
-            return encode_error(0x0C)
-        if len(params) < 2 or params[:2].upper() != f"{self.handle:02X}":
-            return encode_error(0x08 if len(params) >= 2 else 0x07)
-        if name == "PINIT":
-            self.port_status |= PORT_INITIALISED
-            return encode_reply("OKAY")
-        if len(params) != 3 or params[2].upper() not in "SDB":
-            return encode_error(0x07)
-        if not self.port_status & PORT_INITIALISED:
-            return encode_error(0x0E)
-        self.port_status |= PORT_ENABLED
-        return encode_reply("OKAY")
-
-    def _phsr(self, params: str) -> bytes:
-        option = int(params, 16) if len(params) == 2 and _is_hex(params) else PHSR_ALL
-        if (params and (len(params) != 2 or not _is_hex(params))) or option > PHSR_ENABLED:
-            return encode_error(0x23)
-        initialised = bool(self.port_status & PORT_INITIALISED)
-        enabled = bool(self.port_status & PORT_ENABLED)
-        listed = {
-            PHSR_ALL: True,
-            PHSR_TO_FREE: False,
-            PHSR_NOT_INITIALISED: not initialised,
-            PHSR_NOT_ENABLED: initialised and not enabled,
-            PHSR_ENABLED: enabled,
-        }[option]
-        handles = [PortHandle(self.handle, self.port_status)] if listed else []
-        return encode_reply(encode_phsr(handles))
-
-
-def _is_hex(text: str) -> bool:
-    return all(c in "0123456789abcdefABCDEF" for c in text)
 
 
 def _shutdown(sock: socket.socket) -> None:

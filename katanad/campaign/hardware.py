@@ -2,9 +2,9 @@
 
 ``bus.kind: can`` opens a python-can bus (any interface, socketcand included) with the Katana
 driver, and the tracker over TCP. ``bus.kind: emulator`` first starts the arm emulator on a
-private python-can virtual channel and the tracker emulator on a free loopback port, then
-connects to them through exactly the same driver and client code: the emulator stands in for
-the hardware, not for the driver.
+private python-can virtual channel and the tracker emulator on a free loopback port
+(:func:`start_emulators`), then connects to them through exactly the same driver and client
+code: the emulator stands in for the hardware, not for the driver.
 """
 
 from __future__ import annotations
@@ -14,14 +14,12 @@ import threading
 import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from katanad.calibration.problem import rotation_vector_matrix
 from katanad.campaign.stop import StopRequested, pause
-from katanad.drivers.emulator.truth import Truth, load_truth
 from katanad.drivers.katana.arm import ArmSettings, BusConfig, JointState, KatanaArm
 from katanad.drivers.tracker import (
     DEFAULT_GEOMETRY,
@@ -32,8 +30,11 @@ from katanad.drivers.tracker import (
     NdiClient,
 )
 from katanad.errors import FaultError
-from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
 from katanad.plan import Plan
+
+if TYPE_CHECKING:  # the emulators load only when a plan asks for them
+    from katanad.drivers.emulator.arm import ArmEmulator
+    from katanad.drivers.emulator.tracker import TrackerEmulator
 
 
 @dataclass
@@ -41,18 +42,16 @@ class Hardware:
     arm: KatanaArm
     tracker: FrameSource
     base: BaseTransform
-    # The in-process emulators (bus.kind emulator), for fault-injection tests only: the campaign
-    # itself never looks at them.
-    emulator: Any = None
-    tracker_emulator: Any = None
 
 
-def emulator_truth(path: str | Path | None) -> Truth:
-    """The emulated arm's truth: the file given, else the paper's Table 2 arm, built from the
-    model's own table (no data file to find: an installed katanad runs from any directory)."""
-    if path is None:
-        return Truth(params=parameters_from_mapping(PAPER_TABLE2), name="paper-table2")
-    return load_truth(path)
+@dataclass(frozen=True)
+class Emulators:
+    """The in-process emulators of a ``bus.kind: emulator`` plan: the arm on the private virtual
+    CAN channel ``channel``, the tracker watching it on a loopback port."""
+
+    arm: ArmEmulator
+    tracker: TrackerEmulator
+    channel: str
 
 
 def base_transform(plan: Plan) -> BaseTransform:
@@ -115,38 +114,51 @@ def _tracker_client(plan: Plan, host: str, port: int) -> FrameSource:
 
 
 @contextlib.contextmanager
-def connect(plan: Plan) -> Iterator[Hardware]:
-    """Everything the campaign needs, closed again (threads joined) however the block ends."""
+def start_emulators(plan: Plan) -> Iterator[Emulators]:
+    """The emulated arm (the plan's ``bus.truth``, else the Table 2 arm) and tracker a
+    ``bus.kind: emulator`` plan connects to, stopped (threads joined) however the block ends.
+    A test that injects faults starts them itself and hands them to :func:`connect`."""
+    from katanad.drivers.emulator.arm import ArmEmulator
+    from katanad.drivers.emulator.tracker import (
+        TrackerEmulator,
+        TrackerEmulatorConfig,
+        frame_rate_for,
+    )
+    from katanad.emulation.physics import TruthPhysics
+    from katanad.emulation.truth import emulator_truth
+
+    bus = plan["bus"]
+    channel = f"katanad-{uuid.uuid4().hex[:8]}"
+    physics = TruthPhysics(emulator_truth(bus["truth"]))
+    config = TrackerEmulatorConfig(
+        rate_hz=frame_rate_for(bus["speed"]),
+        geometry=marker_geometry(plan),
+        base=base_transform(plan),
+    )
+    with (
+        ArmEmulator(channel, physics, speed=bus["speed"]) as arm,
+        TrackerEmulator(arm, config) as tracker,
+    ):
+        yield Emulators(arm, tracker, channel)
+
+
+@contextlib.contextmanager
+def connect(plan: Plan, emulators: Emulators | None = None) -> Iterator[Hardware]:
+    """Everything the campaign needs, closed again (threads joined) however the block ends.
+
+    A ``bus.kind: emulator`` plan connects to ``emulators`` if given (they outlive the block),
+    else to emulators of its own."""
     with contextlib.ExitStack() as stack:
         bus, tracker = plan["bus"], plan["tracker"]
-        emulator = emulated = None
         if bus["kind"] == "emulator":
-            from katanad.drivers.emulator.arm import ArmEmulator
-            from katanad.drivers.emulator.tracker import (
-                TrackerEmulator,
-                TrackerEmulatorConfig,
-                frame_rate_for,
-            )
-
-            channel = f"katanad-{uuid.uuid4().hex[:8]}"
-            truth = emulator_truth(bus["truth"])
-            emulator = stack.enter_context(ArmEmulator(channel, truth, speed=bus["speed"]))
-            emulated = TrackerEmulator(
-                emulator,
-                TrackerEmulatorConfig(
-                    rate_hz=frame_rate_for(bus["speed"]),
-                    geometry=marker_geometry(plan),
-                    base=base_transform(plan),
-                ),
-            )
-            emulated.start()
-            stack.callback(emulated.stop)
-            config = BusConfig("virtual", channel, bus["bitrate"])
-            host, port = "127.0.0.1", emulated.port
+            if emulators is None:
+                emulators = stack.enter_context(start_emulators(plan))
+            config = BusConfig("virtual", emulators.channel, bus["bitrate"])
+            host, port = "127.0.0.1", emulators.tracker.port
         else:
             config = bus_config(plan)
             host, port = tracker["host"], tracker["port"]
         arm = stack.enter_context(KatanaArm(config, arm_settings(plan)))
         client = _tracker_client(plan, host, port)
         stack.enter_context(client)  # type: ignore[arg-type]
-        yield Hardware(arm, client, base_transform(plan), emulator, emulated)
+        yield Hardware(arm, client, base_transform(plan))

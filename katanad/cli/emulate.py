@@ -16,10 +16,11 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from katanad.campaign.hardware import emulator_truth
 from katanad.drivers.emulator.arm import ArmEmulator
 from katanad.drivers.emulator.socketcand import SocketcandServer
 from katanad.drivers.emulator.tracker import TrackerEmulator, TrackerEmulatorConfig, frame_rate_for
+from katanad.emulation.physics import TruthPhysics
+from katanad.emulation.truth import emulator_truth
 from katanad.errors import EXIT_OK, FaultError, InputError
 
 DEFAULT_CAN_PORT = 29536  # socketcand's own default
@@ -58,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     channel = f"katanad-emulate-{os.getpid()}"
     with ExitStack() as stack:
         arm = stack.enter_context(
-            ArmEmulator(channel, truth, speed=args.speed, state_dir=args.state)
+            ArmEmulator(channel, TruthPhysics(truth), speed=args.speed, state_dir=args.state)
         )
         try:
             server = stack.enter_context(SocketcandServer(channel, port=args.can_port))

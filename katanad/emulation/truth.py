@@ -11,7 +11,8 @@ A truth file (config/emulator/*.yaml)::
 
 Backlash is the full play of each joint: the output lags the motor by half of it against the
 last direction of travel. Deflection is compliance times the gravity torque the tool mass puts on
-each joint. Both perturb the true joint angle, never the encoder reading.
+each joint. Both perturb the true joint angle, never the encoder reading
+(``katanad.emulation.physics`` applies them).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from katanad.errors import InputError
 from katanad.kinematics.model import (
     N_JOINTS,
     NOMINAL,
+    PAPER_TABLE2,
     FloatArray,
     ParameterError,
     parameters_from_mapping,
@@ -88,3 +90,11 @@ def load_truth(path: str | Path) -> Truth:
         )
     except (ParameterError, TypeError, ValueError, AttributeError) as exc:
         raise InputError(f"{where}: {exc}") from exc
+
+
+def emulator_truth(path: str | Path | None) -> Truth:
+    """The emulated arm's truth: the file given, else the paper's Table 2 arm, built from the
+    model's own table (no data file to find: an installed katanad runs from any directory)."""
+    if path is None:
+        return Truth(params=parameters_from_mapping(PAPER_TABLE2), name="paper-table2")
+    return load_truth(path)

@@ -1,0 +1,95 @@
+"""The physics of an emulated arm, built from its truth in katanad's kinematic model.
+
+The arm emulator asks, in its own terms (encoder counts, travel directions, raw 0x2100 records),
+what the arm really is (``katanad.drivers.emulator.physics.ArmPhysics``); :class:`TruthPhysics`
+answers from a :class:`~katanad.emulation.truth.Truth` through the model-side mapping of
+``katanad.arm.coding`` and the forward kinematics. The tracker emulator run without the arm gets
+its tool pose from :func:`model_pose_source`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from katanad.arm.coding import (
+    SOFT_LIMITS_COUNTS,
+    counts_to_model,
+    link_records,
+    model_to_counts_exact,
+)
+from katanad.drivers.arrays import IntArray
+from katanad.drivers.emulator.pose_source import JointPoseSource, ToolPose
+from katanad.emulation.truth import Truth
+from katanad.kinematics.forward import DEG, forward_kinematics, linearise
+from katanad.kinematics.model import INDEX, N_JOINTS, NOMINAL, FloatArray
+
+_GRAVITY = 9.80665  # m/s^2
+_THETAS = [INDEX[f"theta{j}"] for j in range(1, N_JOINTS + 1)]
+
+
+def model_pose(params: FloatArray) -> Callable[[FloatArray], ToolPose]:
+    """The tool pose (position (3,) mm, rotation (3, 3)) of the model ``params`` at joints q."""
+
+    def pose_at(q_deg: FloatArray) -> ToolPose:
+        pose = forward_kinematics(np.asarray(q_deg, dtype=float)[None, :], params)
+        return pose.position[0], pose.rotation[0]
+
+    return pose_at
+
+
+def model_pose_source(
+    params: FloatArray = NOMINAL, q_deg: FloatArray | None = None
+) -> JointPoseSource:
+    """A tracker's pose source: the model ``params`` (nominal by default), at settable joints
+    (``q_deg``, zero by default)."""
+    return JointPoseSource(model_pose(params), np.zeros(N_JOINTS) if q_deg is None else q_deg)
+
+
+@dataclass(frozen=True)
+class TruthPhysics:
+    """The emulated arm that ``truth`` describes (nominal by default), as the emulator asks.
+
+    It leaves the factory with the nominal model in its 0x2100 records and the Table 1 joint
+    limits as its software limits; its real geometry is the truth's, and so are its serial, its
+    power-on stance, its backlash and its gravity deflection.
+    """
+
+    truth: Truth = field(default_factory=Truth)
+
+    @property
+    def serial(self) -> int:
+        return self.truth.serial
+
+    @property
+    def factory_records(self) -> dict[int, tuple[float, ...]]:
+        return link_records(NOMINAL)
+
+    @property
+    def power_on_counts(self) -> FloatArray:
+        return model_to_counts_exact(self.truth.power_on_q_deg)
+
+    @property
+    def soft_limits_counts(self) -> IntArray:
+        return SOFT_LIMITS_COUNTS
+
+    def joint_angles(self, counts: FloatArray, directions: FloatArray) -> FloatArray:
+        """The joints' real angles (model degrees) with the motors at ``counts``, last travelling
+        in ``directions``: the motor's angle, less half the play against the last travel, plus
+        compliance times the gravity torque the tool mass puts on the joint."""
+        q = counts_to_model(counts)
+        truth = self.truth
+        if truth.backlash:
+            q = q - 0.5 * truth.backlash_deg * directions
+        if truth.deflection:
+            jac = linearise(q[None, :], truth.params).jacobian[0]  # (3, 23), mm per unit
+            force = np.array([0.0, 0.0, -truth.tool_mass_kg * _GRAVITY])  # N, at the tool point
+            torque_nm = force @ jac[:, _THETAS] / DEG / 1000.0  # N*mm/rad -> N*m
+            q = q + truth.compliance_deg_per_nm * torque_nm
+        return q
+
+    def tool_pose(self, counts: FloatArray, directions: FloatArray) -> ToolPose:
+        """The tool's real pose: the truth's forward kinematics at the real joint angles."""
+        return model_pose(self.truth.params)(self.joint_angles(counts, directions))
