@@ -120,6 +120,48 @@ def _remote(channel: str, node_id: int) -> tuple[canopen.Network, canopen.Remote
     return network, node
 
 
+@dataclasses.dataclass(frozen=True)
+class CountingPhysics:
+    """An arm that is nothing but its facts: its tool sits at its first three motor counts,
+    turned by its first three travel directions (an ``ArmPhysics`` in the emulator's terms)."""
+
+    serial: int = 777000
+    power_on_counts: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.array([30100.5, -30200.0, -30300.0, 30400.0, 30500.0])
+    )
+    soft_limits_counts: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.array([[-1000 * j, 1000 * j] for j in range(1, 6)])
+    )
+
+    @property
+    def factory_records(self) -> dict[int, tuple[float, ...]]:
+        return {node: tuple(10.0 * node + s for s in range(5)) for node in co.ALL_NODES}
+
+    def tool_pose(self, counts: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, ...]:
+        return counts[:3].copy(), np.diag(directions[:3])
+
+
+def test_the_emulator_serves_the_physics_it_is_given(tmp_path: Path) -> None:
+    physics = CountingPhysics()
+    channel = f"katanad-test-physics-{tmp_path.name}"
+    with ArmEmulator(channel, physics, speed=0) as emulator:
+        network, node = _remote(channel, 3)
+        try:
+            assert node.sdo[co.IDENTITY][4].raw == 777003
+            records = [node.sdo[co.LINK_PARAMETERS][s].raw for s in range(1, 6)]
+            assert records == [30.0, 31.0, 32.0, 33.0, 34.0]
+            assert [node.sdo[co.SOFTWARE_LIMITS][s].raw for s in (1, 2)] == [-3000, 3000]
+            assert node.sdo[co.POSITION_ACTUAL].raw == 0  # unreferenced: reads 0 at power-on
+        finally:
+            network.disconnect()
+        counts, directions = emulator.motor_state()
+        np.testing.assert_array_equal(counts, physics.power_on_counts)
+        np.testing.assert_array_equal(directions, 1.0)
+        position, rotation = emulator.true_tool_pose()
+        np.testing.assert_array_equal(position, [30100.5, -30200.0, -30300.0])
+        np.testing.assert_array_equal(rotation, np.eye(3))
+
+
 def test_link_parameters_persist_only_after_a_store(tmp_path: Path) -> None:
     channel = f"katanad-test-nvm-{tmp_path.name}"
     a2 = (co.LINK_PARAMETERS, 2)

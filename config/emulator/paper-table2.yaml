@@ -1,6 +1,6 @@
 # Emulator truth: the Katana 450 of the paper's Table 2 (standard identification).
 # Parameters are absolute values in the paper's names (degrees, mm); unnamed ones are nominal.
-# Format: drivers/emulator/truth.py. The non-geometric effects are off; switch them on per test.
+# Format: katanad/emulation/truth.py. The non-geometric effects are off; switch them on per test.
 name: paper-table2
 serial: 450100
 parameters:

@@ -1,9 +1,10 @@
 """A socketcand-protocol TCP server (raw mode) that serves a python-can virtual channel.
 
 Other processes reach the emulated bus through python-can's ``socketcand`` interface, exactly as
-they would reach a CAN adapter behind a real socketcand. The client is strict (see DESIGN.md
-section 6): the server greets with exactly ``< hi >``, answers ``< open can0 >`` and
-``< rawmode >`` with exactly ``< ok >``, and sends nothing else until the client can take frames.
+they would reach a CAN adapter behind a real socketcand. That client is strict (it compares each
+handshake reply byte for byte): the server greets with exactly ``< hi >``, answers
+``< open can0 >`` and ``< rawmode >`` with exactly ``< ok >``, and sends nothing else until the
+client can take frames.
 It binds 127.0.0.1 only; port 0 picks a free port (read it back from ``port``).
 """
 
