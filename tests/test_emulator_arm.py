@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 
 from katanad.arm.coding import COUNTS_PER_MODEL_DEG, counts_to_model
+from katanad.drivers.arrays import FloatArray, IntArray
 from katanad.drivers.emulator.arm import ArmEmulator
+from katanad.drivers.emulator.pose_source import ToolPose
 from katanad.drivers.errors import DriverInputError
 from katanad.drivers.katana import cia402 as co
 from katanad.emulation.physics import TruthPhysics
@@ -126,18 +128,18 @@ class CountingPhysics:
     turned by its first three travel directions (an ``ArmPhysics`` in the emulator's terms)."""
 
     serial: int = 777000
-    power_on_counts: np.ndarray = dataclasses.field(
+    power_on_counts: FloatArray = dataclasses.field(
         default_factory=lambda: np.array([30100.5, -30200.0, -30300.0, 30400.0, 30500.0])
     )
-    soft_limits_counts: np.ndarray = dataclasses.field(
-        default_factory=lambda: np.array([[-1000 * j, 1000 * j] for j in range(1, 6)])
+    soft_limits_counts: IntArray = dataclasses.field(
+        default_factory=lambda: np.array([[-1000 * j, 1000 * j] for j in range(1, 6)], np.int64)
     )
 
     @property
     def factory_records(self) -> dict[int, tuple[float, ...]]:
         return {node: tuple(10.0 * node + s for s in range(5)) for node in co.ALL_NODES}
 
-    def tool_pose(self, counts: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, ...]:
+    def tool_pose(self, counts: FloatArray, directions: FloatArray) -> ToolPose:
         return counts[:3].copy(), np.diag(directions[:3])
 
 

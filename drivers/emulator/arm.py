@@ -34,6 +34,7 @@ from .drive import Drive, MotionRecord
 from .faults import Faults
 from .motion import Clock
 from .physics import ArmPhysics
+from .pose_source import ToolPose
 from .registers import NonVolatileMemory, Registers
 
 _P = ParamSpec("_P")
@@ -275,6 +276,6 @@ class ArmEmulator:
             directions = np.array([self.drives[j].direction for j in JOINT_NODES])
         return counts, directions
 
-    def true_tool_pose(self) -> tuple[FloatArray, FloatArray]:
+    def true_tool_pose(self) -> ToolPose:
         """The tool's real pose in the robot's base frame: position (3,) mm, rotation (3, 3)."""
         return self.physics.tool_pose(*self.motor_state())

@@ -12,6 +12,7 @@ from collections.abc import Mapping, Sequence
 from typing import Protocol
 
 from ..arrays import FloatArray, IntArray
+from .pose_source import ToolPose
 
 
 class ArmPhysics(Protocol):
@@ -38,9 +39,7 @@ class ArmPhysics(Protocol):
         columns = (min, max)."""
         ...
 
-    def tool_pose(
-        self, counts: FloatArray, directions: FloatArray
-    ) -> tuple[FloatArray, FloatArray]:
+    def tool_pose(self, counts: FloatArray, directions: FloatArray) -> ToolPose:
         """The tool's real pose with the motors at ``counts`` (5,), fractional, in the referenced
         frame, each joint last travelling in ``directions`` (5,): +1 or -1, the sign of the
         travel in joint-angle degrees (backlash takes up play against it). Position (3,) in mm,
