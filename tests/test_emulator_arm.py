@@ -13,11 +13,13 @@ import numpy as np
 import pytest
 
 from katanad.arm.coding import COUNTS_PER_MODEL_DEG, counts_to_model
-from katanad.campaign.hardware import emulator_truth
+from katanad.drivers.arrays import FloatArray, IntArray
 from katanad.drivers.emulator.arm import ArmEmulator
-from katanad.drivers.emulator.truth import Truth, load_truth
+from katanad.drivers.emulator.pose_source import ToolPose
 from katanad.drivers.errors import DriverInputError
 from katanad.drivers.katana import cia402 as co
+from katanad.emulation.physics import TruthPhysics
+from katanad.emulation.truth import emulator_truth, load_truth
 from katanad.errors import InputError
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import INDEX, NOMINAL, PAPER_TABLE2, parameters_from_mapping
@@ -68,7 +70,7 @@ def test_bad_truth_file_is_named(tmp_path: Path, text: str, message: str) -> Non
 def test_true_pose_uses_the_truth_and_the_physical_angle(rig: Rig) -> None:
     arm = rig.connect()
     read = arm.move_to(TARGET).q_deg
-    q_true = rig.emulator.true_joint_angles()
+    q_true = rig.true_joint_angles()
     assert np.all(np.abs(q_true - TARGET) <= 3 * COUNT_DEG)  # held within a few counts
     assert np.all(np.abs(q_true - read) <= COUNT_DEG)  # the encoder quantises it
     position, rotation = rig.emulator.true_tool_pose()
@@ -86,9 +88,9 @@ def test_backlash_depends_on_the_approach_direction(make_rig: RigFactory) -> Non
     rig = make_rig(truth=truth)
     arm = rig.connect()
     arm.move_to(TARGET - 5.0)
-    from_below = (arm.move_to(TARGET).q_deg, rig.emulator.true_joint_angles())
+    from_below = (arm.move_to(TARGET).q_deg, rig.true_joint_angles())
     arm.move_to(TARGET + 5.0)
-    from_above = (arm.move_to(TARGET).q_deg, rig.emulator.true_joint_angles())
+    from_above = (arm.move_to(TARGET).q_deg, rig.true_joint_angles())
     read_shift = from_above[0] - from_below[0]
     true_shift = from_above[1] - from_below[1]
     assert np.all(np.abs(read_shift) <= 4 * COUNT_DEG)  # the encoder sees the motor: no play
@@ -103,7 +105,7 @@ def test_gravity_deflection_scales_with_the_tool_mass(make_rig: RigFactory) -> N
         rig = make_rig(truth=truth)
         rig.connect().move_to(TARGET)
         motor = counts_to_model([rig.emulator.drives[j].physical() for j in co.JOINT_NODES])
-        deflections.append(rig.emulator.true_joint_angles() - motor)
+        deflections.append(rig.true_joint_angles() - motor)
     light, heavy = deflections
     compliant = base.compliance_deg_per_nm > 0
     assert np.all(np.abs(light[compliant]) > 1e-4)
@@ -120,11 +122,53 @@ def _remote(channel: str, node_id: int) -> tuple[canopen.Network, canopen.Remote
     return network, node
 
 
+@dataclasses.dataclass(frozen=True)
+class CountingPhysics:
+    """An arm that is nothing but its facts: its tool sits at its first three motor counts,
+    turned by its first three travel directions (an ``ArmPhysics`` in the emulator's terms)."""
+
+    serial: int = 777000
+    power_on_counts: FloatArray = dataclasses.field(
+        default_factory=lambda: np.array([30100.5, -30200.0, -30300.0, 30400.0, 30500.0])
+    )
+    soft_limits_counts: IntArray = dataclasses.field(
+        default_factory=lambda: np.array([[-1000 * j, 1000 * j] for j in range(1, 6)], np.int64)
+    )
+
+    @property
+    def factory_records(self) -> dict[int, tuple[float, ...]]:
+        return {node: tuple(10.0 * node + s for s in range(5)) for node in co.ALL_NODES}
+
+    def tool_pose(self, counts: FloatArray, directions: FloatArray) -> ToolPose:
+        return counts[:3].copy(), np.diag(directions[:3])
+
+
+def test_the_emulator_serves_the_physics_it_is_given(tmp_path: Path) -> None:
+    physics = CountingPhysics()
+    channel = f"katanad-test-physics-{tmp_path.name}"
+    with ArmEmulator(channel, physics, speed=0) as emulator:
+        network, node = _remote(channel, 3)
+        try:
+            assert node.sdo[co.IDENTITY][4].raw == 777003
+            records = [node.sdo[co.LINK_PARAMETERS][s].raw for s in range(1, 6)]
+            assert records == [30.0, 31.0, 32.0, 33.0, 34.0]
+            assert [node.sdo[co.SOFTWARE_LIMITS][s].raw for s in (1, 2)] == [-3000, 3000]
+            assert node.sdo[co.POSITION_ACTUAL].raw == 0  # unreferenced: reads 0 at power-on
+        finally:
+            network.disconnect()
+        counts, directions = emulator.motor_state()
+        np.testing.assert_array_equal(counts, physics.power_on_counts)
+        np.testing.assert_array_equal(directions, 1.0)
+        position, rotation = emulator.true_tool_pose()
+        np.testing.assert_array_equal(position, [30100.5, -30200.0, -30300.0])
+        np.testing.assert_array_equal(rotation, np.eye(3))
+
+
 def test_link_parameters_persist_only_after_a_store(tmp_path: Path) -> None:
     channel = f"katanad-test-nvm-{tmp_path.name}"
     a2 = (co.LINK_PARAMETERS, 2)
     for stored in (False, True):
-        with ArmEmulator(channel, Truth(), speed=0, state_dir=tmp_path):
+        with ArmEmulator(channel, TruthPhysics(), speed=0, state_dir=tmp_path):
             network, node = _remote(channel, 3)
             node.sdo[a2[0]][a2[1]].raw = 190.25
             if stored:
@@ -132,7 +176,7 @@ def test_link_parameters_persist_only_after_a_store(tmp_path: Path) -> None:
                     node.sdo[co.STORE_PARAMETERS][1].raw = 0x12345678  # not "save"
                 node.sdo[co.STORE_PARAMETERS][1].raw = co.SAVE_SIGNATURE
             network.disconnect()
-        with ArmEmulator(channel, Truth(), speed=0, state_dir=tmp_path):
+        with ArmEmulator(channel, TruthPhysics(), speed=0, state_dir=tmp_path):
             network, node = _remote(channel, 3)
             assert node.sdo[a2[0]][a2[1]].raw == (190.25 if stored else 190.0)
             network.disconnect()
@@ -140,7 +184,7 @@ def test_link_parameters_persist_only_after_a_store(tmp_path: Path) -> None:
 
 def test_emulator_close_leaves_no_thread(tmp_path: Path) -> None:
     before = set(threading.enumerate())
-    ArmEmulator(f"katanad-test-threads-{tmp_path.name}", speed=0).close()
+    ArmEmulator(f"katanad-test-threads-{tmp_path.name}", TruthPhysics(), speed=0).close()
     assert set(threading.enumerate()) == before
 
 
@@ -164,7 +208,7 @@ def test_drive_clips_targets_and_refuses_unsupported_modes(rig: Rig) -> None:
 def test_corrupt_memory_file_is_named(tmp_path: Path) -> None:
     (tmp_path / "katana-nvm.json").write_text("{not json")
     with pytest.raises(DriverInputError, match=r"katana-nvm\.json"):
-        ArmEmulator(f"katanad-test-corrupt-{tmp_path.name}", state_dir=tmp_path)
+        ArmEmulator(f"katanad-test-corrupt-{tmp_path.name}", TruthPhysics(), state_dir=tmp_path)
 
 
 def test_the_built_in_default_truth_is_the_shipped_table2_file() -> None:
