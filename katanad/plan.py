@@ -17,9 +17,14 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from katanad.drivers.tracker.sampling import SamplingCriteria
 from katanad.errors import InputError, clip
 from katanad.interchange.yaml_input import read_yaml
 from katanad.kinematics.model import PARAMETER_NAMES
+from katanad.poses.iso9283 import WorkspaceLimits
+from katanad.poses.sequence import Motion
 
 Checker = Callable[[Any], Any]  # returns the normalised value or raises _Unexpected(expected)
 
@@ -360,6 +365,12 @@ class PosesPlan(Section):
         number(0.0, maximum=30.0), 2.0, "every step changes every joint by at least this"
     )
 
+    def workspace(self) -> WorkspaceLimits:
+        """Where poses (and verification targets) may be: the one place this is built."""
+        return WorkspaceLimits(
+            floor_clearance_mm=self.floor_clearance_mm, joint_margin_deg=self.joint_margin_deg
+        )
+
 
 @dataclass(frozen=True)
 class MotionPlan(Section):
@@ -384,6 +395,13 @@ class MotionPlan(Section):
         "following error: end the campaign (resumable), or reset the drives and skip the pose",
     )
 
+    def profile(self) -> Motion:
+        """The profile limits moves are planned with, as the driver runs them: the joint that
+        travels furthest moves at the slowest joint's velocity and acceleration, the others are
+        scaled to arrive with it."""
+        velocity, acceleration = min(self.velocity_deg_s), min(self.acceleration_deg_s2)
+        return Motion(np.full(5, velocity), np.full(5, acceleration))
+
 
 @dataclass(frozen=True)
 class SamplingPlan(Section):
@@ -402,6 +420,15 @@ class SamplingPlan(Section):
         number(0.0, exclusive=True, maximum=10.0), 0.05, "a pose whose spread is larger is retried"
     )
     retries: int = setting(integer(0, 20), 2, "re-measurements before a pose is skipped")
+
+    def criteria(self) -> SamplingCriteria:
+        """Which frames count at a pose, the same for acquisition and verification."""
+        return SamplingCriteria(
+            frames=self.frames,
+            min_good_fraction=self.min_frames / self.frames,
+            outlier_sigmas=self.outlier_sigma,
+            timeout_s=max(2.0, 0.2 * self.frames),  # a 20 Hz stream delivers them in 5 % of it
+        )
 
 
 @dataclass(frozen=True)

@@ -20,9 +20,9 @@ from katanad.interchange.csv import read_joint_angles
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import NOMINAL, PAPER_PARAMETERS, PARAMETER_NAMES, FloatArray
 from katanad.plan import Plan
-from katanad.poses.iso9283 import Cube, WorkspaceLimits, cube_poses, largest_cube
+from katanad.poses.iso9283 import Cube, cube_poses, largest_cube
 from katanad.poses.optimal import detmax
-from katanad.poses.sequence import Motion, PoseOrder, SequencingError, sequence_poses
+from katanad.poses.sequence import PoseOrder, SequencingError, sequence_poses
 
 
 @dataclass(frozen=True)
@@ -34,21 +34,12 @@ class PosePlan:
 
 
 def candidate_names(plan: Plan) -> list[str]:
-    chosen = plan["calibration"]["parameters"]
+    chosen = plan.calibration.parameters
     if chosen == "paper":
         return list(PAPER_PARAMETERS)
     if chosen == "all":
         return list(PARAMETER_NAMES)
     return list(chosen)
-
-
-def motion_of(plan: Plan) -> Motion:
-    """The profile limits moves are planned with, as the driver runs them: the joint that
-    travels furthest moves at the slowest joint's velocity and acceleration, the others are
-    scaled to arrive with it."""
-    m = plan["motion"]
-    velocity, acceleration = min(m["velocity_deg_s"]), min(m["acceleration_deg_s2"])
-    return Motion(np.full(5, velocity), np.full(5, acceleration))
 
 
 def _stacked_jacobian(q: FloatArray, names: list[str]) -> FloatArray:
@@ -68,22 +59,20 @@ def _silent(_: str) -> None:
 def plan_poses(plan: Plan, progress: PlanningProgress = _silent) -> PosePlan:
     """Generate (or load), choose and order the plan's poses, telling ``progress`` each stage
     (a 1000-pose plan, or DETMAX over 5000 candidates, takes minutes)."""
-    p = plan["poses"]
-    limits = WorkspaceLimits(
-        floor_clearance_mm=p["floor_clearance_mm"], joint_margin_deg=p["joint_margin_deg"]
-    )
+    p = plan.poses
+    limits = p.workspace()
     cube: Cube | None = None
-    if p["generator"] == "list":
-        q = read_joint_angles(Path(p["file"]))
+    if p.generator == "list":
+        q = read_joint_angles(Path(str(p.file)))
     else:
         progress("finding the largest ISO 9283 cube")
         cube = largest_cube(limits)
-        if p["generator"] == "iso9283-cube":
-            progress(f"generating {p['count']} poses in the cube")
-            q = cube_poses(p["count"], p["seed"], limits, cube).q_deg
+        if p.generator == "iso9283-cube":
+            progress(f"generating {p.count} poses in the cube")
+            q = cube_poses(p.count, p.seed, limits, cube).q_deg
         else:
-            progress(f"generating {p['candidates']} candidate poses in the cube")
-            candidates = cube_poses(p["candidates"], p["seed"], limits, cube).q_deg
+            progress(f"generating {p.candidates} candidate poses in the cube")
+            candidates = cube_poses(p.candidates, p.seed, limits, cube).q_deg
             names = candidate_names(plan)
             kept = analyse(
                 _stacked_jacobian(candidates, names).reshape(-1, len(names)), names, len(candidates)
@@ -92,20 +81,22 @@ def plan_poses(plan: Plan, progress: PlanningProgress = _silent) -> PosePlan:
 
             def exchanged(done: int, most: int) -> None:
                 progress(
-                    f"choosing {p['count']} of {len(candidates)} candidates (DETMAX): "
+                    f"choosing {p.count} of {len(candidates)} candidates (DETMAX): "
                     f"{done} exchanges (at most {most})"
                 )
 
-            progress(f"choosing {p['count']} of {len(candidates)} candidates (DETMAX)")
-            rng = np.random.default_rng(p["seed"])
-            q = candidates[detmax(jac, p["count"], rng, progress=exchanged)]
+            progress(f"choosing {p.count} of {len(candidates)} candidates (DETMAX)")
+            rng = np.random.default_rng(p.seed)
+            q = candidates[detmax(jac, p.count, rng, progress=exchanged)]
 
     def refined(done: int, total: int) -> None:
         progress(f"ordering {len(q)} poses: {done} of {total} paths refined")
 
     progress(f"ordering {len(q)} poses")
     try:
-        sequence = sequence_poses(q, motion_of(plan), p["min_joint_change_deg"], progress=refined)
+        sequence = sequence_poses(
+            q, plan.motion.profile(), p.min_joint_change_deg, progress=refined
+        )
     except SequencingError as exc:
         raise InputError(f"poses: {exc}") from None
     ordered = q[sequence.order]

@@ -11,7 +11,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from katanad.campaign.hardware import Hardware, settle
-from katanad.campaign.poses import motion_of
 from katanad.campaign.stop import StopRequested
 from katanad.drivers.tracker import (
     InsufficientFramesError,
@@ -118,7 +117,7 @@ def verify(
     if not reachable.any():
         raise FaultError("verification: no target is reachable with every model")
     first = next(iter(solved.values())).q[reachable]
-    order = sequence_poses(first, motion_of(plan), min_change_deg=0.0).order
+    order = sequence_poses(first, plan.motion.profile(), min_change_deg=0.0).order
     indices = np.flatnonzero(reachable)[order]
     criteria = SamplingCriteria(
         frames=plan["sampling"]["frames"],
