@@ -13,6 +13,8 @@ from mcap.reader import make_reader
 from mcap.records import Channel, DataEnd, Footer, Message
 from mcap.stream_reader import CRCValidationError, StreamReader
 
+from katanad.payloads import campaign_event
+from katanad.recording.pose_record import PoseRecord
 from katanad.recording.writer import CampaignRecorder
 
 POSES = 6
@@ -34,13 +36,13 @@ def pose(i: int) -> dict[str, object]:
 def record(path: Path, poses: int = POSES) -> None:
     """A campaign's shape: per pose, tracker frames, the joint state, then the pose (flushed)."""
     with CampaignRecorder(path, {"plan": {"robot": "katana-test"}}) as rec:
-        rec.event("started", "acquisition")
+        rec.event(campaign_event("started", "acquisition"))
         for i in range(poses):
             for f in range(FRAMES):
                 rec.write("/tracker/frames", {"frame": i * FRAMES + f, "valid": True})
             rec.write("/katana/joints", {"q_deg": [i] * 5, "encoder": [0] * 5, "moving": False})
-            rec.pose(pose(i))
-        rec.event("done", "acquisition complete")
+            rec.pose(PoseRecord.from_json(pose(i)))
+        rec.event(campaign_event("done", "acquisition complete"))
 
 
 def test_data_section_crc_is_written_and_checked(tmp_path: Path) -> None:

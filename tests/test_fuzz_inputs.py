@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 from katanad.errors import InputError
 from katanad.interchange.csv import read_measurements
 from katanad.plan import SCHEMA, load_plan, validate
+from katanad.recording.pose_record import PoseRecord
 from katanad.recording.reader import read_recording
 from katanad.recording.writer import CampaignRecorder
 
@@ -120,15 +121,15 @@ def recording_bytes(tmp_path_factory: pytest.TempPathFactory) -> bytes:
     with CampaignRecorder(path, {"plan": {"robot": "fuzz"}}) as rec:
         for i in range(6):
             rec.pose(
-                {
-                    "pose_index": i,
-                    "q_deg": [i, 10, 20, 30, 40],
-                    "encoder": [0] * 5,
-                    "position_mm": [300, -200, 100],
-                    "orientation_deg": None,
-                    "samples": 1,
-                    "std_mm": [0, 0, 0],
-                }
+                PoseRecord(
+                    pose_index=i,
+                    q_deg=(i, 10, 20, 30, 40),
+                    encoder=(0,) * 5,
+                    position_mm=(300, -200, 100),
+                    orientation_deg=None,
+                    samples=1,
+                    std_mm=(0, 0, 0),
+                )
             )
     return path.read_bytes()
 

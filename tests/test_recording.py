@@ -16,24 +16,27 @@ import pytest
 from cli import run_katanad
 
 from katanad.calibration.problem import Measurements
+from katanad.campaign.measurements import measurements_from_recording
 from katanad.interchange.csv import read_measurements
 from katanad.kinematics.model import NOMINAL, parameters_to_mapping
-from katanad.recording.reader import measurements_from_recording, read_recording
+from katanad.payloads import campaign_event
+from katanad.recording.pose_record import PoseRecord
+from katanad.recording.reader import read_recording
 from katanad.recording.writer import TOPICS, CampaignRecorder, schema_text
 
 
-def pose_message(data: Measurements, i: int) -> dict[str, object]:
-    return {
-        "pose_index": i,
-        "pose_id": data.pose_id[i],
-        "q_deg": data.q_deg[i].tolist(),
-        "encoder": [int(v) for v in data.q_deg[i] * 100],
-        "position_mm": data.position_mm[i].tolist(),
-        "orientation_deg": None,
-        "samples": 20,
-        "std_mm": [0.01, 0.01, 0.01],
-        "split": "calib",
-    }
+def pose_record(data: Measurements, i: int) -> PoseRecord:
+    return PoseRecord(
+        pose_index=i,
+        pose_id=data.pose_id[i],
+        q_deg=tuple(data.q_deg[i].tolist()),
+        encoder=tuple(int(v) for v in data.q_deg[i] * 100),
+        position_mm=tuple(data.position_mm[i].tolist()),
+        orientation_deg=None,
+        samples=20,
+        std_mm=(0.01, 0.01, 0.01),
+        split="calib",
+    )
 
 
 def record(path: Path, data: Measurements, count: int) -> list[int]:
@@ -48,9 +51,9 @@ def record(path: Path, data: Measurements, count: int) -> list[int]:
                 "/katana/joints",
                 {"q_deg": data.q_deg[i].tolist(), "encoder": [0] * 5, "moving": False},
             )
-            rec.pose(pose_message(data, i))
+            rec.pose(pose_record(data, i))
             sizes.append(path.stat().st_size)
-        rec.event("done", "acquisition complete")
+        rec.event(campaign_event("done", "acquisition complete"))
     return sizes
 
 
@@ -99,12 +102,13 @@ def test_recording_survives_sigkill(tmp_path: Path) -> None:
         f"""
         import sys, time
         from pathlib import Path
+        from katanad.recording.pose_record import PoseRecord
         from katanad.recording.writer import CampaignRecorder
         rec = CampaignRecorder(Path({str(path)!r}), {{}})
         for i in range(1000):
-            rec.pose({{"pose_index": i, "q_deg": [0, 10, 20, 30, 40], "encoder": [0] * 5,
-                       "position_mm": [300, -200, 100], "orientation_deg": None, "samples": 1,
-                       "std_mm": [0, 0, 0]}})
+            rec.pose(PoseRecord(pose_index=i, q_deg=(0, 10, 20, 30, 40), encoder=(0,) * 5,
+                                position_mm=(300, -200, 100), orientation_deg=None, samples=1,
+                                std_mm=(0, 0, 0)))
             if i == 7:
                 print("ready", flush=True)
             time.sleep(0.01)

@@ -21,6 +21,9 @@ class TrackerFrame:
     ``position`` is the tool point (mm), ``rotation`` the tool-to-tracker rotation, ``rms_mm``
     the fit residual; all NaN when ``valid`` is false, and ``reason`` then says why. ``markers``
     holds the raw marker coordinates (M, 3), NaN where occluded, when the source sends them.
+    ``quaternion`` (q0, qx, qy, qz) is the rotation as the tracker sent it, for a source that
+    reports one (NDI), so that it is passed on unchanged; None from a marker fit, which yields
+    only the matrix.
     """
 
     frame: int
@@ -31,6 +34,7 @@ class TrackerFrame:
     rms_mm: float = float("nan")
     reason: str = ""
     markers: FloatArray | None = None
+    quaternion: FloatArray | None = None
 
 
 class FrameSource(Protocol):

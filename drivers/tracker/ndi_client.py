@@ -151,12 +151,13 @@ def _tool_frame(entry: BxHandle) -> TrackerFrame:
     now = time.time()
     if entry.status != HANDLE_VALID or entry.quaternion is None or entry.translation is None:
         return TrackerFrame(frame, now, valid=False, reason=f"tool {entry.handle:02X} missing")
-    rotation = quaternion_matrix(np.array(entry.quaternion))
+    quaternion = np.array(entry.quaternion)
     return TrackerFrame(
         frame,
         now,
         valid=True,
         position=np.array(entry.translation),
-        rotation=rotation,
+        rotation=quaternion_matrix(quaternion),
         rms_mm=float(entry.rms or 0.0),
+        quaternion=quaternion,
     )

@@ -20,7 +20,6 @@ not yet finished: a campaign that wrote back does not write again, and one that 
 
 from __future__ import annotations
 
-import shutil
 import threading
 import time
 import zlib
@@ -31,12 +30,13 @@ from typing import Any
 
 import numpy as np
 import yaml
-from scipy.spatial.transform import Rotation
 
-from katanad import __version__
+from katanad import __version__, payloads
 from katanad.calibration.identify import CalibrationResult, Options, identify
-from katanad.campaign.hardware import Hardware, connect, settle
+from katanad.campaign.directory import prepare_directory, segment_path
+from katanad.campaign.hardware import Hardware, arm_settings, connect, settle
 from katanad.campaign.lock import RobotLock
+from katanad.campaign.measurements import measurements_from_recording
 from katanad.campaign.poses import PosePlan, candidate_names, plan_poses
 from katanad.campaign.stop import StopRequested
 from katanad.campaign.verify import Verification, verification_targets, verify
@@ -54,21 +54,18 @@ from katanad.drivers.tracker import (
     SamplingCriteria,
     TrackerConnectionError,
     TrackerError,
-    TrackerFrame,
     collect_frames,
     summarise_frames,
 )
 from katanad.errors import REPORTED, InputError
 from katanad.interchange.params import check_writable, read_parameters, write_parameters
 from katanad.interchange.yaml_input import read_yaml
-from katanad.kinematics.forward import euler_zxz
 from katanad.kinematics.model import FloatArray, parameters_from_mapping, parameters_to_mapping
 from katanad.plan import Plan, validate
-from katanad.recording.reader import Recording, measurements_from_recording, read_recording
+from katanad.recording.pose_record import PoseRecord
+from katanad.recording.reader import Recording, read_recording
 from katanad.recording.writer import CampaignRecorder
 from katanad.telemetry import CampaignTelemetry
-
-_MIN_FREE_BYTES = 50 * 2**20
 
 
 @dataclass
@@ -84,29 +81,6 @@ class Outcome:
     write_failure: WriteOutcome | None = None  # what the arm holds after a failed write-back
     verification: Verification | None = None
     message: str = ""
-
-
-def prepare_directory(directory: Path) -> None:
-    """Refuse, before anything moves, an output directory that cannot hold the campaign."""
-    try:
-        directory.mkdir(parents=True, exist_ok=True)
-        probe = directory / ".write-test"
-        probe.write_bytes(b"ok")
-        probe.unlink()
-    except OSError as exc:
-        raise InputError(
-            f"output directory {directory}: not writable: {exc.strerror or exc}"
-        ) from None
-    free = shutil.disk_usage(directory).free
-    if free < _MIN_FREE_BYTES:
-        raise InputError(
-            f"output directory {directory}: only {free // 2**20} MiB free, need {_MIN_FREE_BYTES // 2**20}"
-        )
-
-
-def _segment_path(directory: Path) -> Path:
-    existing = sorted(directory.glob("campaign-*.mcap"))
-    return directory / f"campaign-{len(existing) + 1:03d}.mcap"
 
 
 class Campaign:
@@ -128,6 +102,9 @@ class Campaign:
         self.echo = echo
         self.on_progress = progress
         self.campaign_id = directory.name
+        # The plan's motion, handed to every move: the arm's own settings are whoever connected
+        # it (the service's config), never rewritten for one campaign.
+        self.motion = arm_settings(plan)
         self._started = time.monotonic()
         self._last_error: str | None = None
         self._resumed_at = 0  # poses already measured by earlier runs of this campaign
@@ -174,7 +151,7 @@ class Campaign:
             )
         poses = plan_poses(self.plan)
         split = self._split(len(poses.q_deg))
-        done = {int(p["pose_index"]): p for p in self._earlier.poses}
+        done = {r.pose_index for r in self._earlier.pose_records()}
         if hardware is not None:  # the caller (the service) owns the bus and its lock
             return self._run_with(hardware, poses, split, done)
         with RobotLock(self.plan.robot, self.plan["bus"]), connect(self.plan) as connected:
@@ -182,9 +159,7 @@ class Campaign:
 
     # -- the phases --------------------------------------------------------------------------
 
-    def _run_with(
-        self, hw: Hardware, poses: PosePlan, split: list[str], done: dict[int, dict[str, Any]]
-    ) -> Outcome:
+    def _run_with(self, hw: Hardware, poses: PosePlan, split: list[str], done: set[int]) -> Outcome:
         outcome = Outcome(
             self.directory, self.campaign_id, "interrupted", len(poses.q_deg), len(done)
         )
@@ -196,7 +171,7 @@ class Campaign:
             },
             "plan": {"yaml": yaml.safe_dump(self.plan.document(), sort_keys=False)},
         }
-        with CampaignRecorder(_segment_path(self.directory), metadata) as rec:
+        with CampaignRecorder(segment_path(self.directory), metadata) as rec:
             self._arm = hw.arm
             try:
                 if self.stop.is_set():  # asked before the arm was ours to halt
@@ -258,7 +233,7 @@ class Campaign:
         rec: CampaignRecorder,
         q_plan: FloatArray,
         split: list[str],
-        done: dict[int, dict[str, Any]],
+        done: set[int],
         outcome: Outcome,
     ) -> None:
         total = len(q_plan)
@@ -281,7 +256,7 @@ class Campaign:
                 self._event(rec, "pose-skipped", f"pose {index}: {self._last_error}", index)
             else:
                 state, sample = measured
-                rec.pose(pose_message(index, state, sample, split[index]))
+                rec.pose(PoseRecord.measured(index, state, sample, split[index]))
                 outcome.poses_measured += 1
             self._progress("acquiring", index + 1, total)
 
@@ -296,7 +271,7 @@ class Campaign:
         """Move, settle, sample; retried per plan. None: this pose could not be measured."""
         for _attempt in range(self.plan["sampling"]["retries"] + 1):
             try:
-                hw.arm.move_to(q, timeout_s=self.plan["motion"]["move_timeout_s"])
+                hw.arm.move_to(q, self.motion.velocity_deg_s, self.motion.move_timeout_s)
             except FollowingError as exc:
                 if self.plan["motion"]["on_collision"] != "skip-pose":
                     raise
@@ -309,7 +284,7 @@ class Campaign:
             frames = collect_frames(
                 hw.tracker, criteria.frames, criteria.timeout_s, self.stop.is_set
             )
-            for message in _frame_messages(frames):
+            for message in payloads.tracker_frames(frames):
                 rec.write("/tracker/frames", message)
             if self.stop.is_set():  # the frames so far are kept; the pose is measured on resume
                 raise StopRequested
@@ -321,9 +296,10 @@ class Campaign:
             if float(sample.std.max()) > self.plan["sampling"]["max_std_mm"]:
                 self._last_error = f"pose spread {sample.std.max():.3f} mm over the limit"
                 continue
-            rec.write("/katana/joints", _joint_message(state))
-            rec.write("/tf", _transform_message(sample))
-            self.telemetry.publish("state/joints", _joint_message(state))
+            joints = payloads.joint_state(state)
+            rec.write("/katana/joints", joints)
+            rec.write("/tf", payloads.frame_transform(sample))
+            self.telemetry.publish("state/joints", joints)
             return state, sample
         return None
 
@@ -388,9 +364,11 @@ class Campaign:
 
                     write_report(self.directory, self.plan, outcome, data, labels, before)
                     raise exc from None
-                rec.write("/arm/parameters", _parameters_message("read", kept.params, kept))
+                rec.write("/arm/parameters", payloads.arm_parameters("read", kept.params, kept))
             else:
-                rec.write("/arm/parameters", _parameters_message("write", stored.params, stored))
+                rec.write(
+                    "/arm/parameters", payloads.arm_parameters("write", stored.params, stored)
+                )
                 model = stored.params
                 outcome.written = True
                 self._event(rec, "written", "parameters written, verified and stored in the arm")
@@ -437,7 +415,7 @@ class Campaign:
 
     def _read_model(self, arm: KatanaArm, rec: CampaignRecorder) -> FloatArray:
         stored = arm.read_model()
-        rec.write("/arm/parameters", _parameters_message("read", stored.params, stored))
+        rec.write("/arm/parameters", payloads.arm_parameters("read", stored.params, stored))
         mixed = stored.mixed()
         if mixed:  # a write cut short (this campaign's, if resumed, or another one's)
             self._event(
@@ -469,31 +447,18 @@ class Campaign:
     ) -> None:
         if kind in ("pose-skipped", "interrupted", "failed", "not-written"):
             self._last_error = message
-        rec.event(kind, message, pose_index, campaign_id=self.campaign_id)
-        self.telemetry.publish(
-            "campaign/events",
-            {
-                "kind": kind,
-                "message": message,
-                "pose_index": pose_index,
-                "campaign_id": self.campaign_id,
-            },
-        )
+        event = payloads.campaign_event(kind, message, pose_index, self.campaign_id)
+        rec.event(event)
+        self.telemetry.publish("campaign/events", event)
 
     def _progress(self, phase: str, pose: int, poses: int) -> None:
         elapsed = time.monotonic() - self._started
         # The rate of this run only: a resumed campaign starts with poses it did not measure now.
         fresh = pose - self._resumed_at
         eta = elapsed / fresh * (poses - pose) if fresh > 0 and phase == "acquiring" else None
-        payload = {
-            "campaign_id": self.campaign_id,
-            "phase": phase,
-            "pose": pose,
-            "poses": poses,
-            "elapsed_s": round(elapsed, 3),
-            "eta_s": None if eta is None else round(eta, 1),
-            "last_error": self._last_error,
-        }
+        payload = payloads.campaign_progress(
+            self.campaign_id, phase, pose, poses, elapsed, eta, self._last_error
+        )
         self.telemetry.publish("campaign/progress", payload)
         if self.on_progress is not None:
             self.on_progress(payload)
@@ -516,80 +481,3 @@ def _improvement_text(result: CalibrationResult) -> str:
     where = "held-out" if result.validation else "calibration"
     errors = result.validation or result.calibration_error
     return f"{result.method}: {where} mean |dP| {errors['before']['dp']:.4f} -> {errors['after']['dp']:.4f} mm"
-
-
-def _joint_message(state: JointState) -> dict[str, Any]:
-    return {
-        "q_deg": state.q_deg.tolist(),
-        "encoder": [int(c) for c in state.counts],
-        "moving": not state.target_reached,
-        "stamp": time.time(),
-    }
-
-
-def _frame_messages(frames: list[TrackerFrame]) -> list[dict[str, Any]]:
-    """``/tracker/frames`` messages of a pose's frames (quaternions converted in one batch)."""
-    valid = [f for f in frames if f.valid]
-    quats = iter(
-        Rotation.from_matrix(np.array([f.rotation for f in valid])).as_quat(scalar_first=True)
-        if valid
-        else []
-    )
-    out = []
-    for frame in frames:
-        pose = None
-        if frame.valid:
-            pose = {
-                "position_mm": frame.position.tolist(),
-                "quaternion": next(quats).tolist(),
-                "rms_mm": float(frame.rms_mm),
-            }
-        markers = None
-        if frame.markers is not None:
-            markers = [m.tolist() if np.all(np.isfinite(m)) else None for m in frame.markers]
-        out.append(
-            {
-                "frame": int(frame.frame),
-                "valid": bool(frame.valid),
-                "pose": pose,
-                "markers_mm": markers,
-                "stamp": float(frame.timestamp),
-            }
-        )
-    return out
-
-
-def _transform_message(sample: PoseSample) -> dict[str, Any]:
-    x, y, z, w = Rotation.from_matrix(sample.rotation).as_quat()
-    now = time.time()
-    return {
-        "timestamp": {"sec": int(now), "nsec": int((now % 1) * 1e9)},
-        "parent_frame_id": "base",
-        "child_frame_id": "tool",
-        "translation": dict(zip("xyz", (sample.position / 1000.0).tolist(), strict=True)),
-        "rotation": {"x": x, "y": y, "z": z, "w": w},
-    }
-
-
-def _parameters_message(action: str, params: FloatArray, stored: Any) -> dict[str, Any]:
-    return {
-        "action": action,
-        "parameters": parameters_to_mapping(params),
-        "stamp": int(max(stored.stamps.values())),
-        "calibration_id": int(next(iter(stored.calibration_ids.values()))),
-    }
-
-
-def pose_message(index: int, state: JointState, sample: PoseSample, split: str) -> dict[str, Any]:
-    """The ``/campaign/poses`` message of a measured pose (DESIGN.md section 8)."""
-    return {
-        "pose_index": index,
-        "pose_id": f"p{index:03d}",
-        "q_deg": state.q_deg.tolist(),
-        "encoder": [int(c) for c in state.counts],
-        "position_mm": sample.position.tolist(),
-        "orientation_deg": euler_zxz(sample.rotation[None])[0].tolist(),
-        "samples": int(sample.count),
-        "std_mm": sample.std.tolist(),
-        "split": split,
-    }

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from katanad.campaign.hardware import Hardware, settle
+from katanad.campaign.hardware import Hardware, arm_settings, settle
 from katanad.campaign.poses import motion_of
 from katanad.campaign.stop import StopRequested
 from katanad.drivers.tracker import (
@@ -22,6 +22,7 @@ from katanad.drivers.tracker import (
 from katanad.errors import FaultError
 from katanad.kinematics.inverse import inverse_kinematics
 from katanad.kinematics.model import FloatArray
+from katanad.payloads import verification_pose
 from katanad.plan import Plan
 from katanad.poses.iso9283 import WorkspaceLimits, cube_poses, largest_cube
 from katanad.poses.sequence import sequence_poses
@@ -124,13 +125,14 @@ def verify(
         frames=plan["sampling"]["frames"],
         min_good_fraction=plan["sampling"]["min_frames"] / plan["sampling"]["frames"],
     )
+    motion = arm_settings(plan)  # the plan's, whoever connected the arm (the service)
     errors: dict[str, FloatArray] = {}
     for name, result in solved.items():
         err: list[float] = []
         for i in indices:
             if stop is not None and stop.is_set():
                 raise StopRequested
-            hw.arm.move_to(result.q[i], timeout_s=plan["motion"]["move_timeout_s"])
+            hw.arm.move_to(result.q[i], motion.velocity_deg_s, motion.move_timeout_s)
             state = settle(hw.arm, plan, stop)
             sample = _measure(hw, criteria, plan["sampling"]["retries"], stop)
             if stop is not None and stop.is_set():
@@ -140,15 +142,7 @@ def verify(
             if rec is not None:
                 rec.write(
                     "/campaign/verification",
-                    {
-                        "model": name,
-                        "target_index": int(i),
-                        "target_mm": targets.position_mm[i].tolist(),
-                        "q_deg": state.q_deg.tolist(),
-                        "encoder": [int(c) for c in state.counts],
-                        "position_mm": sample.position.tolist(),
-                        "error_mm": e,
-                    },
+                    verification_pose(name, i, targets.position_mm[i], state, sample.position, e),
                 )
         errors[name] = np.array(err)
         if rec is not None:

@@ -12,11 +12,12 @@ import numpy as np
 from katanad.calibration.identify import METHODS, IdentificationError, Options, identify
 from katanad.calibration.methods import PaperOptions
 from katanad.calibration.problem import Measurements
+from katanad.campaign.measurements import measurements_from_recording
 from katanad.errors import InputError
 from katanad.interchange.csv import read_measurements
 from katanad.interchange.params import read_parameters, write_parameters
 from katanad.kinematics.model import NOMINAL, PAPER_PARAMETERS, PARAMETER_NAMES, FloatArray
-from katanad.recording.reader import campaign_segments, measurements_from_recording, read_recording
+from katanad.recording.reader import campaign_segments, read_recording
 from katanad.tables import calibration_report
 
 

@@ -13,13 +13,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from mcap.exceptions import McapError
 from mcap.records import Channel, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 
-from katanad.calibration.problem import Measurements
 from katanad.errors import InputError
+from katanad.recording.pose_record import PoseRecord
 
 _MAGIC = b"\x89MCAP0\r\n"  # the MCAP file magic (spec: 8 bytes)
 
@@ -38,11 +37,21 @@ class Recording:
 
     @property
     def poses(self) -> list[dict[str, Any]]:
-        """Completed poses, one per pose index (a re-measured pose keeps its last record)."""
+        """Completed poses as recorded, one per pose index (a re-measured pose keeps its last
+        message)."""
         by_index: dict[int, dict[str, Any]] = {}
         for pose in self.topic("/campaign/poses"):
             by_index[int(pose["pose_index"])] = pose
         return [by_index[i] for i in sorted(by_index)]
+
+    def pose_records(self) -> list[PoseRecord]:
+        """``poses`` parsed; InputError naming the recording, the pose and the field if one is
+        malformed."""
+        where = ", ".join(str(p) for p in self.paths)
+        return [
+            PoseRecord.from_json(pose, f"{where}: /campaign/poses: pose {n}")
+            for n, pose in enumerate(self.poses)
+        ]
 
 
 def _read_segment(path: Path, recording: Recording) -> None:
@@ -98,25 +107,3 @@ def campaign_segments(path: Path) -> list[Path]:
             raise InputError(f"{path}: no .mcap recording in this directory")
         return segments
     return [path]
-
-
-def measurements_from_recording(recording: Recording) -> tuple[Measurements, tuple[str, ...]]:
-    """The recorded poses as measurements, with each pose's split label."""
-    poses = [p for p in recording.poses if p.get("split", "calib") in ("calib", "valid")]
-    where = ", ".join(str(p) for p in recording.paths)
-    if not poses:
-        raise InputError(f"{where}: the recording holds no completed pose")
-    try:
-        q = np.array([p["q_deg"] for p in poses], dtype=float)
-        position = np.array([p["position_mm"] for p in poses], dtype=float)
-        orientations = [p.get("orientation_deg") for p in poses]
-        orientation = (
-            None if any(o is None for o in orientations) else np.array(orientations, dtype=float)
-        )
-        ids = tuple(str(p.get("pose_id", p["pose_index"])) for p in poses)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(f"{where}: /campaign/poses: malformed message ({exc})") from None
-    if q.shape != (len(poses), 5) or position.shape != (len(poses), 3):
-        raise InputError(f"{where}: /campaign/poses: q_deg needs 5 and position_mm 3 numbers")
-    split = tuple(str(p.get("split", "calib")) for p in poses)
-    return Measurements(q, position, orientation, ids), split

@@ -26,10 +26,12 @@ from typing import IO, Any
 from mcap.writer import CompressionType, Writer
 
 from katanad.errors import FaultError
+from katanad.recording.pose_record import SCHEMA as POSE_SCHEMA
+from katanad.recording.pose_record import PoseRecord
 
 #: topic -> JSON Schema name (file ``protocols/schemas/<name>.json``).
 TOPICS: Mapping[str, str] = {
-    "/campaign/poses": "katanad.CampaignPose",
+    "/campaign/poses": POSE_SCHEMA,
     "/katana/joints": "katanad.JointState",
     "/tracker/frames": "katanad.TrackerFrame",
     "/campaign/events": "katanad.CampaignEvent",
@@ -97,15 +99,14 @@ class CampaignRecorder:
         self._writer.flush()
         os.fsync(self._stream.fileno())
 
-    def pose(self, message: Mapping[str, Any]) -> None:
+    def pose(self, record: PoseRecord) -> None:
         """A completed pose: recorded and flushed at once."""
-        self.write("/campaign/poses", message)
+        self.write("/campaign/poses", record.to_json())
         self.flush()
 
-    def event(self, kind: str, text: str, pose_index: int | None = None, **extra: Any) -> None:
-        self.write(
-            "/campaign/events", {"kind": kind, "message": text, "pose_index": pose_index, **extra}
-        )
+    def event(self, event: Mapping[str, Any]) -> None:
+        """A ``katanad.CampaignEvent`` (``payloads.campaign_event``): recorded and flushed at once."""
+        self.write("/campaign/events", event)
         self.flush()
 
     def close(self) -> None:
