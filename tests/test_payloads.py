@@ -181,5 +181,5 @@ def test_a_missing_field_is_named_and_the_recording_with_it(tmp_path: Path) -> N
         rec.write("/campaign/poses", doc)
     with pytest.raises(InputError) as raised:
         read_recording(path).pose_records()
-    assert str(raised.value) == f"{path}: /campaign/poses: pose 0: std_mm: missing"
+    assert str(raised.value) == f"{path}: /campaign/poses: message 1: std_mm: missing"
     assert PoseRecord.from_json(_good()).to_json() == _good()  # optional fields stay absent

@@ -588,7 +588,8 @@ def test_logs_carry_syslog_priorities_under_journald(
 ) -> None:
     import logging
 
-    from katanad.service.daemon import configure_logging, log
+    from katanad.service.daemon import log
+    from katanad.service.logs import configure_logging
 
     root = logging.getLogger("katanad")
     try:

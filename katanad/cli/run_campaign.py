@@ -10,13 +10,13 @@ import argparse
 import signal
 import sys
 import threading
-import time
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
 import yaml
 
+from katanad.campaign.directory import campaign_directory
 from katanad.campaign.runner import Campaign, Outcome
 from katanad.cli.params import restore_command
 from katanad.cli.watch import progress_line
@@ -95,8 +95,7 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--resume {args.resume}: no such campaign directory")
         directory = args.resume
     else:
-        stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
-        directory = args.out or Path(plan["output"]["directory"]) / f"{plan.robot}-{stamp}"
+        directory = args.out or campaign_directory(Path(plan["output"]["directory"]), plan.robot)
         if directory.exists() and any(directory.glob("campaign-*.mcap")):
             raise InputError(
                 f"--out {directory}: already holds a campaign; use --resume to continue it"

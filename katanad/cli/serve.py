@@ -9,7 +9,8 @@ from pathlib import Path
 from types import FrameType
 
 from katanad.service.config import load_config
-from katanad.service.daemon import Service, configure_logging
+from katanad.service.daemon import Service
+from katanad.service.logs import configure_logging
 from katanad.service.notify import Notifier
 
 DEFAULT_CONFIG = Path("/etc/katanad/katanad.yaml")

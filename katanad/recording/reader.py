@@ -35,23 +35,21 @@ class Recording:
     def topic(self, name: str) -> list[dict[str, Any]]:
         return self.messages.get(name, [])
 
-    @property
-    def poses(self) -> list[dict[str, Any]]:
-        """Completed poses as recorded, one per pose index (a re-measured pose keeps its last
-        message)."""
-        by_index: dict[int, dict[str, Any]] = {}
-        for pose in self.topic("/campaign/poses"):
-            by_index[int(pose["pose_index"])] = pose
+    def pose_records(self) -> list[PoseRecord]:
+        """Completed poses, one per pose index (a re-measured pose keeps its last record), in
+        index order; InputError naming the recording, the message and the field if one does
+        not conform to ``katanad.CampaignPose``."""
+        where = ", ".join(str(p) for p in self.paths)
+        by_index: dict[int, PoseRecord] = {}
+        for n, message in enumerate(self.topic("/campaign/poses"), start=1):
+            record = PoseRecord.from_json(message, f"{where}: /campaign/poses: message {n}")
+            by_index[record.pose_index] = record
         return [by_index[i] for i in sorted(by_index)]
 
-    def pose_records(self) -> list[PoseRecord]:
-        """``poses`` parsed; InputError naming the recording, the pose and the field if one is
-        malformed."""
-        where = ", ".join(str(p) for p in self.paths)
-        return [
-            PoseRecord.from_json(pose, f"{where}: /campaign/poses: pose {n}")
-            for n, pose in enumerate(self.poses)
-        ]
+    @property
+    def poses(self) -> list[dict[str, Any]]:
+        """``pose_records()`` as their ``/campaign/poses`` messages."""
+        return [record.to_json() for record in self.pose_records()]
 
 
 def _read_segment(path: Path, recording: Recording) -> None:
