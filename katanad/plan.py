@@ -15,10 +15,11 @@ import re
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 import numpy as np
 
+from katanad.calibration.identify import Method
 from katanad.drivers.tracker.sampling import SamplingCriteria
 from katanad.errors import InputError, clip
 from katanad.interchange.yaml_input import read_yaml
@@ -435,7 +436,7 @@ class SamplingPlan(Section):
 class CalibrationPlan(Section):
     """``calibration``: how the parameters are identified."""
 
-    method: str = setting(choice("lm", "standard", "influence"), "lm", "identification method")
+    method: Method = setting(choice(*get_args(Method)), "lm", "identification method")
     parameters: str | tuple[str, ...] = setting(parameter_set(), "paper", "candidate parameters")
     holdout: float = setting(number(0.0), 0.2, "fraction of poses held out for validation")
     identify_base: bool = setting(boolean(), False, "also identify the tracker-to-base transform")
@@ -589,6 +590,16 @@ def check_sections(schema: Schema, doc: Any, where: str) -> dict[str, dict[str, 
     return checked
 
 
+def typed_sections(
+    checked: dict[str, dict[str, Any]], sections: Mapping[str, type[Section]]
+) -> dict[str, Any]:
+    """The checked values of each section as its typed, frozen object (lists as tuples)."""
+    return {
+        name: section(**{k: _frozen(v) for k, v in checked[name].items()})
+        for name, section in sections.items()
+    }
+
+
 def check_bus(bus: Mapping[str, Any], where: str) -> None:
     """The network rule, for every config that names a bus."""
     if bus["kind"] == "can" and bus["interface"] == "udp_multicast":
@@ -610,11 +621,7 @@ def reference_table(schema: Schema) -> str:
 def validate(doc: Any, where: str = "plan") -> Plan:
     """Check a loaded plan document against ``SCHEMA``; every key gets a value."""
     checked = check_sections(SCHEMA, doc, where)
-    sections: dict[str, Any] = {
-        name: section(**{k: _frozen(v) for k, v in checked[name].items()})
-        for name, section in SECTIONS.items()
-    }
-    plan = Plan(robot=checked[""]["robot"], **sections)
+    plan = Plan(robot=checked[""]["robot"], **typed_sections(checked, SECTIONS))
     _cross_checks(plan, where)
     return plan
 

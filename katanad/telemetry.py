@@ -1,4 +1,4 @@
-"""Zenoh: the session configuration and the campaign's publishers (DESIGN.md section 9).
+"""Zenoh: the session configuration and the campaign's publishers (docs/ARCHITECTURE.md §9).
 
 Keys: ``katana/<robot>/campaign/progress``, ``.../campaign/events``, ``.../calibration/result``,
 ``.../state/joints``, ``.../tracker/pose``; payloads are JSON (schemas in ``protocols/schemas``).
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import zenoh
 
@@ -43,27 +43,38 @@ def session_config(
     return config
 
 
-def zenoh_config(settings: Mapping[str, Any], where: str = "zenoh.config_file") -> zenoh.Config:
-    """The config of a plan's or service's ``zenoh`` section (with its ``config_file``, if any)."""
+class ZenohSettings(Protocol):
+    """What a session is opened from: a plan's or the service's ``zenoh`` section."""
+
+    @property
+    def mode(self) -> str: ...
+    @property
+    def listen(self) -> Sequence[str]: ...
+    @property
+    def connect(self) -> Sequence[str]: ...
+    @property
+    def multicast_scouting(self) -> bool: ...
+
+
+def zenoh_config(
+    settings: ZenohSettings, config_file: str | None = None, where: str = "zenoh.config_file"
+) -> zenoh.Config:
+    """The config of a ``zenoh`` section, on top of ``config_file`` (TLS, access control) if
+    one is given."""
     base = None
-    path = settings.get("config_file")
-    if path:
+    if config_file:
         try:
-            base = zenoh.Config.from_file(str(path))
+            base = zenoh.Config.from_file(str(config_file))
         except (zenoh.ZError, OSError, ValueError) as exc:
-            raise InputError(f"{where}: {path}: not a usable Zenoh config: {exc}") from None
+            raise InputError(f"{where}: {config_file}: not a usable Zenoh config: {exc}") from None
     return session_config(
-        settings["mode"],
-        settings["listen"],
-        settings["connect"],
-        settings["multicast_scouting"],
-        base,
+        settings.mode, settings.listen, settings.connect, settings.multicast_scouting, base
     )
 
 
-def open_session(settings: Mapping[str, Any]) -> zenoh.Session:
-    """Open a session from a plan's or service's ``zenoh`` section."""
-    config = zenoh_config(settings)
+def open_session(settings: ZenohSettings, config_file: str | None = None) -> zenoh.Session:
+    """Open a session from a ``zenoh`` section (and a Zenoh config file)."""
+    config = zenoh_config(settings, config_file)
     try:
         return zenoh.open(config)
     except zenoh.ZError as exc:

@@ -9,6 +9,7 @@ from datetime import UTC, datetime
 import zenoh
 from netutil import free_port
 
+from katanad.plan import validate
 from katanad.telemetry import CampaignTelemetry, open_session, session_config
 
 ROBOT = "katana-ts"
@@ -17,8 +18,7 @@ ROBOT = "katana-ts"
 def test_campaign_telemetry_samples_carry_the_sessions_timestamp() -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     # The publisher opens its session exactly as a plan's or the service's zenoh section does.
-    settings = {"mode": "peer", "listen": [endpoint], "connect": [], "multicast_scouting": False}
-    publisher = open_session(settings)
+    publisher = open_session(validate({"zenoh": {"listen": [endpoint]}}).zenoh)
     try:
         subscriber = zenoh.open(session_config(connect=[endpoint]))
         try:

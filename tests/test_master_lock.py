@@ -6,12 +6,12 @@ from __future__ import annotations
 import os
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 import pytest
 
 from katanad.campaign.lock import RobotLock, bus_identity, bus_lock_name
 from katanad.errors import FaultError
+from katanad.plan import BusPlan
 
 
 @pytest.fixture(autouse=True)
@@ -20,14 +20,8 @@ def lock_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
     yield tmp_path
 
 
-def socketcand(host: str | None, port: int = 29536, channel: str = "can0") -> dict[str, Any]:
-    return {
-        "kind": "can",
-        "interface": "socketcand",
-        "channel": channel,
-        "host": host,
-        "port": port,
-    }
+def socketcand(host: str | None, port: int = 29536, channel: str = "can0") -> BusPlan:
+    return BusPlan(kind="can", interface="socketcand", channel=channel, host=host, port=port)
 
 
 def test_a_socketcand_bus_has_one_identity_whatever_the_loopback_name() -> None:
@@ -35,10 +29,8 @@ def test_a_socketcand_bus_has_one_identity_whatever_the_loopback_name() -> None:
     assert names == {"socketcand can0 at 127.0.0.1:29536"}
     assert bus_identity(socketcand("localhost", port=29537)) != bus_identity(socketcand(None))
     assert bus_identity(socketcand(None, channel="can1")) != bus_identity(socketcand(None))
-    assert bus_identity({"kind": "can", "interface": "socketcan", "channel": "can0"}) == (
-        "socketcan can0"
-    )
-    assert bus_identity({"kind": "emulator"}) is None  # a private channel: nobody else's bus
+    assert bus_identity(BusPlan(kind="can", interface="socketcan")) == "socketcan can0"
+    assert bus_identity(BusPlan(kind="emulator")) is None  # a private channel: nobody else's bus
 
 
 def test_a_bus_lock_file_stays_in_the_lock_directory_and_names_never_collide() -> None:
@@ -71,7 +63,7 @@ def test_the_same_robot_on_another_bus_is_refused_naming_the_robot_lock(lock_dir
     with (
         RobotLock("katana-a", socketcand(None)),
         pytest.raises(FaultError) as refused,
-        RobotLock("katana-a", {"kind": "emulator"}),
+        RobotLock("katana-a", BusPlan(kind="emulator")),
     ):
         pass
     assert str(refused.value) == (
@@ -81,7 +73,10 @@ def test_the_same_robot_on_another_bus_is_refused_naming_the_robot_lock(lock_dir
 
 
 def test_in_process_emulators_of_two_robots_do_not_share_a_bus_lock(lock_dir: Path) -> None:
-    with RobotLock("katana-a", {"kind": "emulator"}), RobotLock("katana-b", {"kind": "emulator"}):
+    with (
+        RobotLock("katana-a", BusPlan(kind="emulator")),
+        RobotLock("katana-b", BusPlan(kind="emulator")),
+    ):
         assert sorted(p.name for p in lock_dir.iterdir()) == [
             "katanad-katana-a.lock",
             "katanad-katana-b.lock",

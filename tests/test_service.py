@@ -353,13 +353,13 @@ def test_sigterm_mid_campaign_exits_cleanly_with_a_readable_recording(
 
 def test_shipped_configs_validate() -> None:
     lab = load_config(ROOT / "config" / "katanad.yaml")
-    assert lab["bus"]["kind"] == "can" and not lab.control_enabled
-    assert lab["zenoh"]["listen"] == ["tcp/127.0.0.1:7447"]
-    assert not lab["zenoh"]["multicast_scouting"]
+    assert lab.bus.kind == "can" and not lab.control_enabled
+    assert lab.zenoh.listen == ("tcp/127.0.0.1:7447",)
+    assert not lab.zenoh.multicast_scouting
     assert str(lab.data_directory) == "/var/lib/katanad"
     emu = load_config(ROOT / "config" / "katanad-emulator.yaml")
-    assert emu.robot == "katana-emu" and emu["bus"]["kind"] == "emulator"
-    assert emu["zenoh"]["listen"] == ["tcp/127.0.0.1:7447"] and emu.control_enabled
+    assert emu.robot == "katana-emu" and emu.bus.kind == "emulator"
+    assert emu.zenoh.listen == ("tcp/127.0.0.1:7447",) and emu.control_enabled
 
 
 @pytest.mark.parametrize(
@@ -454,16 +454,12 @@ def make_certificates(directory: Path) -> None:
 
 
 def client_session(endpoint: str, config_file: Path | None) -> zenoh.Session:
+    from katanad.service.config import ServiceZenoh
     from katanad.telemetry import open_session
 
     return open_session(
-        {
-            "mode": "peer",
-            "listen": [],
-            "connect": [endpoint],
-            "multicast_scouting": False,
-            "config_file": None if config_file is None else str(config_file),
-        }
+        ServiceZenoh(listen=(), connect=(endpoint,)),
+        None if config_file is None else str(config_file),
     )
 
 

@@ -207,10 +207,10 @@ def run_campaign(
     stop = threading.Event()
     with tempfile.TemporaryDirectory() as tmp, ExitStack() as stack:
         emulators = None
-        if plan["bus"]["kind"] == "emulator":
+        if plan.bus.kind == "emulator":
             emulators = stack.enter_context(start_emulators(plan))
         hw = stack.enter_context(connect(plan, emulators))
-        session = open_session(plan["zenoh"])
+        session = open_session(plan.zenoh)
         telemetry = CampaignTelemetry(session, plan.robot)
         run = CampaignRun("", 0, 0.0)
         channel = emulators.channel if count_frames and emulators is not None else ""
@@ -275,7 +275,7 @@ def serve_emulators(doc: dict[str, Any]) -> None:
         rate_hz=frame_rate_for(0.0), geometry=marker_geometry(plan), base=base_transform(plan)
     )
     with (
-        ArmEmulator(channel, TruthPhysics(load_truth(plan["bus"]["truth"])), speed=0.0) as arm,
+        ArmEmulator(channel, TruthPhysics(load_truth(plan.bus.truth)), speed=0.0) as arm,
         SocketcandServer(channel) as server,
         TrackerEmulator(arm, config) as tracker,
     ):

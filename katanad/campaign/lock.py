@@ -22,11 +22,11 @@ import os
 import re
 import socket
 import tempfile
-from collections.abc import Mapping
 from pathlib import Path
-from typing import IO, Any
+from typing import IO
 
 from katanad.errors import FaultError, InputError
+from katanad.plan import BusPlan
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
 _MAX_NAME = 80  # well under any file system's name limit, with room for the hash
@@ -54,15 +54,15 @@ def _host_identity(host: str) -> str:
     return str(addresses[0])  # the address a connection tries first
 
 
-def bus_identity(bus: Mapping[str, Any]) -> str | None:
+def bus_identity(bus: BusPlan) -> str | None:
     """What names a bus for the one-master rule (``socketcand can0 at 127.0.0.1:29536``,
     ``socketcan can0``); None for the in-process emulator, which nobody else can reach."""
-    if bus["kind"] == "emulator":
+    if bus.kind == "emulator":
         return None
-    if bus["interface"] == "socketcand":
-        host = _host_identity(bus["host"] or "127.0.0.1")  # the driver's default host
-        return f"socketcand {bus['channel']} at {host}:{bus['port']}"
-    return f"{bus['interface']} {bus['channel']}"
+    if bus.interface == "socketcand":
+        host = _host_identity(bus.host or "127.0.0.1")  # the driver's default host
+        return f"socketcand {bus.channel} at {host}:{bus.port}"
+    return f"{bus.interface} {bus.channel}"
 
 
 def bus_lock_name(identity: str) -> str:
@@ -114,7 +114,7 @@ class RobotLock:
     service config's), the bus's; raises FaultError naming the holder and the lock. Without
     ``bus`` only the robot is locked (for callers that open no bus of their own)."""
 
-    def __init__(self, robot: str, bus: Mapping[str, Any] | None = None) -> None:
+    def __init__(self, robot: str, bus: BusPlan | None = None) -> None:
         self.robot = robot
         directory = lock_directory()
         self.path = directory / f"katanad-{robot}.lock"

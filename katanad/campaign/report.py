@@ -37,7 +37,7 @@ def write_report(
         "poses_planned": outcome.poses_planned,
         "poses_measured": outcome.poses_measured,
         "skipped": outcome.skipped,
-        "write_back": plan["write_back"]["mode"],
+        "write_back": plan.write_back.mode,
         "written": outcome.written,
         "write_failure": (
             None if outcome.write_failure is None else outcome.write_failure.to_json()

@@ -154,7 +154,7 @@ class Campaign:
         done = {r.pose_index for r in self._earlier.pose_records()}
         if hardware is not None:  # the caller (the service) owns the bus and its lock
             return self._run_with(hardware, poses, split, done)
-        with RobotLock(self.plan.robot, self.plan["bus"]), connect(self.plan) as connected:
+        with RobotLock(self.plan.robot, self.plan.bus), connect(self.plan) as connected:
             return self._run_with(connected, poses, split, done)
 
     # -- the phases --------------------------------------------------------------------------
@@ -237,13 +237,7 @@ class Campaign:
         outcome: Outcome,
     ) -> None:
         total = len(q_plan)
-        sampling = self.plan["sampling"]
-        criteria = SamplingCriteria(
-            frames=sampling["frames"],
-            min_good_fraction=sampling["min_frames"] / sampling["frames"],
-            outlier_sigmas=sampling["outlier_sigma"],
-            timeout_s=max(2.0, 0.2 * sampling["frames"]),
-        )
+        criteria = self.plan.sampling.criteria()
         self._resumed_at = next((i for i in range(total) if i not in done), total)
         for index in range(total):
             if index in done:
@@ -269,11 +263,11 @@ class Campaign:
         criteria: SamplingCriteria,
     ) -> tuple[JointState, PoseSample] | None:
         """Move, settle, sample; retried per plan. None: this pose could not be measured."""
-        for _attempt in range(self.plan["sampling"]["retries"] + 1):
+        for _attempt in range(self.plan.sampling.retries + 1):
             try:
                 hw.arm.move_to(q, self.motion.velocity_deg_s, self.motion.move_timeout_s)
             except FollowingError as exc:
-                if self.plan["motion"]["on_collision"] != "skip-pose":
+                if self.plan.motion.on_collision != "skip-pose":
                     raise
                 # The driver has quick-stopped the arm; reset the drives and go on without it.
                 self._event(rec, "collision", f"{exc}; drives reset, pose skipped", index)
@@ -293,7 +287,7 @@ class Campaign:
             except (InsufficientFramesError, TrackerError) as exc:
                 self._last_error = str(exc)
                 continue
-            if float(sample.std.max()) > self.plan["sampling"]["max_std_mm"]:
+            if float(sample.std.max()) > self.plan.sampling.max_std_mm:
                 self._last_error = f"pose spread {sample.std.max():.3f} mm over the limit"
                 continue
             joints = payloads.joint_state(state)
@@ -312,12 +306,12 @@ class Campaign:
         data, labels = measurements_from_recording(recording)
         label = np.array(labels)
         calibration, validation = data.subset(label == "calib"), data.subset(label == "valid")
-        c = self.plan["calibration"]
+        c = self.plan.calibration
         options = Options(
-            c["method"],
+            c.method,
             tuple(candidate_names(self.plan)),
-            c["identify_base"],
-            reject_outliers=c["reject_outliers"],
+            c.identify_base,
+            reject_outliers=c.reject_outliers,
         )
         result = identify(
             calibration, validation if len(validation) else None, options, start=before
@@ -331,7 +325,7 @@ class Campaign:
             raise StopRequested
 
         model = result.parameters
-        mode = self.plan["write_back"]["mode"]
+        mode = self.plan.write_back.mode
         improvement = _improvement(result)
         written_before = [
             m for m in self._earlier.topic("/arm/parameters") if m.get("action") == "write"
@@ -341,7 +335,7 @@ class Campaign:
             model = parameters_from_mapping(written_before[-1]["parameters"])
             outcome.written = True
             self._event(rec, "written", "parameters already written by an earlier run")
-        elif mode == "apply" and improvement >= self.plan["write_back"]["min_improvement"]:
+        elif mode == "apply" and improvement >= self.plan.write_back.min_improvement:
             try:  # the same gate as `katanad params write`: nothing implausible reaches the arm
                 check_writable(result.parameters, "write-back of the calibrated parameters")
                 stored = hw.arm.write_model(
@@ -388,10 +382,10 @@ class Campaign:
 
         if self.stop.is_set():  # the write-back (if any) is whole; verification runs on resume
             raise StopRequested
-        if self.plan["verification"]["enabled"]:
+        if self.plan.verification.enabled:
             self._progress("verifying", outcome.poses_measured, outcome.poses_planned)
-            v = self.plan["verification"]
-            targets = verification_targets(v["count"], v["seed"], self.plan)
+            v = self.plan.verification
+            targets = verification_targets(v.count, v.seed, self.plan)
             models = {"new": model, "old": before}
             outcome.verification = verify(hw, targets, models, self.plan, rec, self.stop)
             self._event(rec, "verified", outcome.verification.summary())
@@ -405,8 +399,8 @@ class Campaign:
     def _split(self, n: int) -> list[str]:
         """A seeded ``holdout`` fraction of the poses is held out for validation."""
         held = np.zeros(n, dtype=bool)
-        count = round(self.plan["calibration"]["holdout"] * n)
-        held[np.random.default_rng(self.plan["poses"]["seed"] + 7).permutation(n)[:count]] = True
+        count = round(self.plan.calibration.holdout * n)
+        held[np.random.default_rng(self.plan.poses.seed + 7).permutation(n)[:count]] = True
         return ["valid" if h else "calib" for h in held]
 
     def _read_earlier(self) -> Recording:

@@ -95,12 +95,12 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--resume {args.resume}: no such campaign directory")
         directory = args.resume
     else:
-        directory = args.out or campaign_directory(Path(plan["output"]["directory"]), plan.robot)
+        directory = args.out or campaign_directory(Path(plan.output.directory), plan.robot)
         if directory.exists() and any(directory.glob("campaign-*.mcap")):
             raise InputError(
                 f"--out {directory}: already holds a campaign; use --resume to continue it"
             )
-    session = open_session(plan["zenoh"]) if plan["zenoh"]["enabled"] else None
+    session = open_session(plan.zenoh) if plan.zenoh.enabled else None
     telemetry = CampaignTelemetry(session, plan.robot)
     try:
         kwargs: dict[str, Any] = {"telemetry": telemetry, "stop": stop, "progress": _Terminal()}
@@ -177,8 +177,8 @@ def _run_on_service(args: argparse.Namespace) -> int:
         )
     plan = load_plan(args.plan)
     doc = read_yaml(args.plan) or {}
-    if plan["poses"]["file"]:  # resolved against the plan's folder, as load_plan does
-        doc["poses"]["file"] = plan["poses"]["file"]
+    if plan.poses.file:  # resolved against the plan's folder, as load_plan does
+        doc["poses"]["file"] = plan.poses.file
     robot = args.robot or plan.robot
     with ServiceClient(robot, args.connect, args.zenoh_config) as client:
         client.follow()  # before the start: no progress message is missed

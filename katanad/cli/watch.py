@@ -13,6 +13,7 @@ from typing import Any
 import zenoh
 
 from katanad.errors import EXIT_FAULT, EXIT_OK
+from katanad.service.config import ServiceZenoh
 from katanad.telemetry import key, open_session
 
 FINAL_PHASES = ("done", "failed", "aborted", "interrupted")
@@ -47,13 +48,9 @@ def run(args: argparse.Namespace) -> int:
         with contextlib.suppress(ValueError):  # not JSON: not ours; never die in a callback
             inbox.put((str(sample.key_expr), json.loads(sample.payload.to_bytes())))
 
-    settings = {
-        "mode": "peer",
-        "listen": [],
-        "connect": args.connect or ["tcp/127.0.0.1:7447"],
-        "multicast_scouting": False,
-    }
-    session = open_session(settings)
+    session = open_session(
+        ServiceZenoh(listen=(), connect=tuple(args.connect or ["tcp/127.0.0.1:7447"]))
+    )
     tty = sys.stdout.isatty()
     deadline = None if args.timeout is None else time.monotonic() + args.timeout
     try:

@@ -42,8 +42,8 @@ def admit(doc: Any, config: ServiceConfig) -> tuple[Plan, list[str]]:
     for section in ("bus", "tracker", "zenoh"):
         if section in given:
             notes.append(f"{section}: the service's own settings are used, the plan's ignored")
-    given["bus"] = dict(config["bus"])
-    given["tracker"] = dict(config["tracker"])
+    given["bus"] = config.bus.document()
+    given["tracker"] = config.tracker.document()
     given["zenoh"] = {"enabled": True}
     plan = validate(given, "plan")
     data = Path(os.path.realpath(config.data_directory))

@@ -18,6 +18,7 @@ import yaml
 import zenoh
 
 from katanad.errors import FaultError
+from katanad.service.config import ServiceZenoh
 from katanad.telemetry import key, open_session
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -35,13 +36,8 @@ class ServiceClient:
         self.robot = robot
         self.endpoints = list(connect or [DEFAULT_ENDPOINT])
         self.session = open_session(
-            {
-                "mode": "peer",
-                "listen": [],
-                "connect": self.endpoints,
-                "multicast_scouting": False,
-                "config_file": None if zenoh_config is None else str(zenoh_config),
-            }
+            ServiceZenoh(listen=(), connect=tuple(self.endpoints)),
+            None if zenoh_config is None else str(zenoh_config),
         )
         self.inbox: queue.Queue[tuple[str, dict[str, Any]]] = queue.Queue()
         self._subscriber: Any = None

@@ -8,120 +8,140 @@ texts); the service adds ``zenoh`` (listening on loopback by default), ``service
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from katanad import plan as plans
 from katanad.interchange.yaml_input import read_yaml
 from katanad.plan import (
+    BusPlan,
     Key,
     Plan,
+    Section,
+    TrackerPlan,
     boolean,
     choice,
     endpoints,
-    key,
+    keys_of,
     number,
     optional_text,
     robot_id,
+    setting,
     text,
 )
 from katanad.telemetry import zenoh_config
 
 DEFAULT_LISTEN = ["tcp/127.0.0.1:7447"]
 
-SCHEMA: dict[str, list[Key]] = {
-    "": [
-        key("robot", robot_id(), "katana-emu", "robot id: the Zenoh keys katana/<robot>/..."),
-    ],
-    "bus": plans.SCHEMA["bus"],
-    "tracker": plans.SCHEMA["tracker"],
-    "zenoh": [
-        key("mode", choice("peer", "client"), "peer", "zenoh session mode"),
-        key(
-            "listen",
-            endpoints(),
-            DEFAULT_LISTEN,
-            "endpoints to listen on (loopback only by default)",
-        ),
-        key("connect", endpoints(), [], "endpoints (a router, peers) to connect to"),
-        key("multicast_scouting", boolean(), False, "off by default; a lab may turn it on"),
-        key(
-            "config_file",
-            optional_text(),
-            None,
-            "a Zenoh JSON5 config (TLS, access control) loaded first; the four keys above win",
-        ),
-    ],
-    "service": [
-        key(
-            "data_directory",
-            text(),
-            "/var/lib/katanad",
-            "campaigns started over Zenoh are kept under this directory, never outside it",
-        ),
-        key(
-            "joint_state_hz",
-            number(0.0, exclusive=True, maximum=1000.0),
-            10.0,
-            "rate of katana/<robot>/state/joints while no campaign runs",
-        ),
-        key(
-            "tracker_pose_hz",
-            number(0.0, maximum=1000.0),
-            10.0,
-            "rate of katana/<robot>/tracker/pose while no campaign runs; 0 = off",
-        ),
-        key(
-            "shutdown_grace_s",
-            number(0.0, maximum=60.0),
-            1.5,
-            "SIGTERM during a campaign: the campaign halts the arm at once; wait this long for it "
-            "to close its recording, then quick-stop from the service regardless",
-        ),
-    ],
-    "control": [
-        key(
-            "enabled",
-            boolean(),
-            False,
-            "declare katana/<robot>/control/start and .../abort (campaigns over Zenoh)",
-        ),
-    ],
+
+@dataclass(frozen=True)
+class ServiceZenoh(Section):
+    """``zenoh``: the service's session (listening on loopback by default)."""
+
+    mode: str = setting(choice("peer", "client"), "peer", "zenoh session mode")
+    listen: tuple[str, ...] = setting(
+        endpoints(), DEFAULT_LISTEN, "endpoints to listen on (loopback only by default)"
+    )
+    connect: tuple[str, ...] = setting(endpoints(), [], "endpoints (a router, peers) to connect to")
+    multicast_scouting: bool = setting(boolean(), False, "off by default; a lab may turn it on")
+    config_file: str | None = setting(
+        optional_text(),
+        None,
+        "a Zenoh JSON5 config (TLS, access control) loaded first; the four keys above win",
+    )
+
+
+@dataclass(frozen=True)
+class ServiceSettings(Section):
+    """``service``: where remote campaigns are kept, how often the idle state is published."""
+
+    data_directory: str = setting(
+        text(),
+        "/var/lib/katanad",
+        "campaigns started over Zenoh are kept under this directory, never outside it",
+    )
+    joint_state_hz: float = setting(
+        number(0.0, exclusive=True, maximum=1000.0),
+        10.0,
+        "rate of katana/<robot>/state/joints while no campaign runs",
+    )
+    tracker_pose_hz: float = setting(
+        number(0.0, maximum=1000.0),
+        10.0,
+        "rate of katana/<robot>/tracker/pose while no campaign runs; 0 = off",
+    )
+    shutdown_grace_s: float = setting(
+        number(0.0, maximum=60.0),
+        1.5,
+        "SIGTERM during a campaign: the campaign halts the arm at once; wait this long for it "
+        "to close its recording, then quick-stop from the service regardless",
+    )
+
+
+@dataclass(frozen=True)
+class ControlSettings(Section):
+    """``control``: whether campaigns may be started and aborted over Zenoh."""
+
+    enabled: bool = setting(
+        boolean(),
+        False,
+        "declare katana/<robot>/control/start and .../abort (campaigns over Zenoh)",
+    )
+
+
+#: The config's sections: the plan's own ``bus`` and ``tracker`` (same keys, defaults, texts).
+SECTIONS: dict[str, type[Section]] = {
+    "bus": BusPlan,
+    "tracker": TrackerPlan,
+    "zenoh": ServiceZenoh,
+    "service": ServiceSettings,
+    "control": ControlSettings,
 }
 
 
-class ServiceConfig(dict[str, dict[str, Any]]):
-    """A validated config: ``config[section][key]`` with defaults (top level under "")."""
+@dataclass(frozen=True)
+class ServiceConfig:
+    """A validated service config: one typed, frozen object per section, defaults filled in."""
 
-    @property
-    def robot(self) -> str:
-        return str(self[""]["robot"])
+    robot: str = setting(robot_id(), "katana-emu", "robot id: the Zenoh keys katana/<robot>/...")
+    bus: BusPlan = field(default_factory=BusPlan)
+    tracker: TrackerPlan = field(default_factory=TrackerPlan)
+    zenoh: ServiceZenoh = field(default_factory=ServiceZenoh)
+    service: ServiceSettings = field(default_factory=ServiceSettings)
+    control: ControlSettings = field(default_factory=ControlSettings)
 
     @property
     def data_directory(self) -> Path:
-        return Path(self["service"]["data_directory"])
+        return Path(self.service.data_directory)
 
     @property
     def control_enabled(self) -> bool:
-        return bool(self["control"]["enabled"])
+        return self.control.enabled
 
     def hardware_plan(self) -> Plan:
         """The config's robot, bus and tracker as a plan, which is what ``connect`` takes."""
         return plans.validate(
             {
                 "robot": self.robot,
-                "bus": dict(self["bus"]),
-                "tracker": dict(self["tracker"]),
+                "bus": self.bus.document(),
+                "tracker": self.tracker.document(),
                 "zenoh": {"enabled": False},
             },
             "service config",
         )
 
 
+SCHEMA: dict[str, list[Key]] = {"": keys_of(ServiceConfig)} | {
+    name: keys_of(section) for name, section in SECTIONS.items()
+}
+
+
 def validate(doc: Any, where: str = "service config") -> ServiceConfig:
     """Check a loaded YAML document against ``SCHEMA``; every key gets a value."""
-    config = ServiceConfig(plans.check_sections(SCHEMA, doc, where))
-    plans.check_bus(config["bus"], where)
+    checked = plans.check_sections(SCHEMA, doc, where)
+    config = ServiceConfig(robot=checked[""]["robot"], **plans.typed_sections(checked, SECTIONS))
+    plans.check_bus(config.bus, where)
     return config
 
 
@@ -129,14 +149,16 @@ def load_config(path: Path) -> ServiceConfig:
     """Read and validate a config file; ``bus.truth`` is found relative to the file's folder,
     a relative ``service.data_directory`` relative to where katanad runs."""
     config = validate(read_yaml(path), str(path))
-    if config["bus"]["truth"]:
-        config["bus"]["truth"] = str((path.parent / config["bus"]["truth"]).resolve())
-    if config["zenoh"]["config_file"]:
-        zenoh_file = (path.parent / config["zenoh"]["config_file"]).resolve()
-        config["zenoh"]["config_file"] = str(zenoh_file)
-        zenoh_config(config["zenoh"], f"{path}: zenoh.config_file")  # refused now, not later
-    config["service"]["data_directory"] = str(Path(config["service"]["data_directory"]).absolute())
-    return config
+    if config.bus.truth:
+        truth = str((path.parent / config.bus.truth).resolve())
+        config = replace(config, bus=replace(config.bus, truth=truth))
+    if config.zenoh.config_file:
+        zenoh_file = str((path.parent / config.zenoh.config_file).resolve())
+        config = replace(config, zenoh=replace(config.zenoh, config_file=zenoh_file))
+        # A config file Zenoh cannot use is refused now, not when the service opens its session.
+        zenoh_config(config.zenoh, zenoh_file, f"{path}: zenoh.config_file")
+    data = str(Path(config.service.data_directory).absolute())
+    return replace(config, service=replace(config.service, data_directory=data))
 
 
 def reference() -> str:

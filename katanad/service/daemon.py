@@ -98,7 +98,7 @@ class Service:
         prepare_directory(self.config.data_directory)
         self._set_phase("connecting to bus and tracker")
         with contextlib.ExitStack() as stack:
-            stack.enter_context(RobotLock(self.robot, self.config["bus"]))
+            stack.enter_context(RobotLock(self.robot, self.config.bus))
             try:
                 hw = stack.enter_context(connect(self.config.hardware_plan()))
             except (BusError, TrackerError) as exc:
@@ -107,7 +107,7 @@ class Service:
             try:  # up means answering: one joint state, the model it holds, one tracker frame
                 state = hw.arm.read_positions()
                 self._model = hw.arm.read_model()
-                frame = hw.tracker.next_frame(self.config["tracker"]["timeout_s"])
+                frame = hw.tracker.next_frame(self.config.tracker.timeout_s)
             except (BusError, TrackerError) as exc:
                 raise FaultError(f"cannot bring up the hardware: {exc}") from None
             self._tracker_state = tracker_ok(frame)
@@ -117,7 +117,7 @@ class Service:
                 np.round(state.q_deg, 2).tolist(),
                 tracker_name(self.config),
             )
-            session = open_session(self.config["zenoh"])
+            session = open_session(self.config.zenoh, self.config.zenoh.config_file)
             stack.callback(session.close)  # closed last of the Zenoh objects (LIFO)
             telemetry = RememberingTelemetry(session, self.robot)
             stack.callback(telemetry.close)
@@ -132,8 +132,8 @@ class Service:
             stack.callback(token.undeclare)
             log.info(
                 "zenoh %s listening on %s; keys %s; control %s",
-                self.config["zenoh"]["mode"],
-                ", ".join(self.config["zenoh"]["listen"]) or "nothing",
+                self.config.zenoh.mode,
+                ", ".join(self.config.zenoh.listen) or "nothing",
                 key(self.robot, "**"),
                 "enabled" if self.config.control_enabled else "disabled",
             )
@@ -151,8 +151,8 @@ class Service:
         return code
 
     def _loop(self, hw: Hardware, queries: Queries) -> int:
-        joints_period = 1.0 / self.config["service"]["joint_state_hz"]
-        tracker_hz = self.config["service"]["tracker_pose_hz"]
+        joints_period = 1.0 / self.config.service.joint_state_hz
+        tracker_hz = self.config.service.tracker_pose_hz
         tracker_period = 1.0 / tracker_hz if tracker_hz > 0 else None
         watchdog = self.notifier.watchdog_interval_s
         now = time.monotonic()
@@ -194,7 +194,7 @@ class Service:
         log.info("stopping (%s): %s running", self._stop_reason or "fault", what)
         if running is not None and running.alive():
             running.abort()
-            running.join(self.config["service"]["shutdown_grace_s"])
+            running.join(self.config.service.shutdown_grace_s)
             if running.alive():
                 log.warning("campaign still busy after the grace time: quick stop now")
                 # Latched: the campaign thread's next move is refused, not a lifted stop.
@@ -215,7 +215,7 @@ class Service:
     def _publish_tracker(self, hw: Hardware) -> None:
         assert self._telemetry is not None
         try:  # a short wait: the main loop also answers queries and feeds the watchdog
-            frame = hw.tracker.next_frame(min(1.0, self.config["tracker"]["timeout_s"]))
+            frame = hw.tracker.next_frame(min(1.0, self.config.tracker.timeout_s))
         except TrackerError as exc:
             if self._tracker_state["state"] != "error":
                 log.warning("tracker: %s", exc)
@@ -240,7 +240,7 @@ class Service:
             robot=self.robot,
             state=self._phase,
             uptime_s=now - self._started,
-            bus_kind=self.config["bus"]["kind"],
+            bus_kind=self.config.bus.kind,
             bus_at=bus_name(self.config),
             bus_error=self._bus_error,
             heartbeats=arm.heartbeats(),
@@ -270,7 +270,7 @@ class Service:
                 f"(robot: {self.robot})"
             )
         plan, notes = admit(load_yaml(text, "plan"), self.config)
-        directory = campaign_directory(Path(plan["output"]["directory"]), self.robot)
+        directory = campaign_directory(Path(plan.output.directory), self.robot)
         prepare_directory(directory)
         assert self._hw is not None and self._telemetry is not None
         self._running = CampaignWorker(plan, directory, self._hw, self._telemetry, self.notifier)

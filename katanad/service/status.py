@@ -60,7 +60,7 @@ def tracker_status(state: Mapping[str, Any], config: ServiceConfig, now: float) 
     tracker = dict(state)
     at = tracker.pop("at", None)
     tracker["last_frame_age_s"] = None if at is None else round(now - at, 3)
-    tracker.update(protocol=config["tracker"]["protocol"], at=tracker_name(config))
+    tracker.update(protocol=config.tracker.protocol, at=tracker_name(config))
     return tracker
 
 
@@ -98,14 +98,14 @@ def campaign_status(worker: CampaignWorker | None, last: dict[str, Any] | None) 
 
 
 def bus_name(config: ServiceConfig) -> str:
-    bus = config["bus"]
-    if bus["kind"] == "emulator":
+    bus = config.bus
+    if bus.kind == "emulator":
         return "in-process arm emulator"
-    return f"{bus['interface']} {bus['channel']} at {bus['bitrate']} bit/s"
+    return f"{bus.interface} {bus.channel} at {bus.bitrate} bit/s"
 
 
 def tracker_name(config: ServiceConfig) -> str:
-    tracker = config["tracker"]
-    if config["bus"]["kind"] == "emulator":
-        return f"{tracker['protocol']}, in-process tracker emulator"
-    return f"{tracker['protocol']} {tracker['host']}:{tracker['port']}"
+    tracker = config.tracker
+    if config.bus.kind == "emulator":
+        return f"{tracker.protocol}, in-process tracker emulator"
+    return f"{tracker.protocol} {tracker.host}:{tracker.port}"
