@@ -179,7 +179,7 @@ def test_a_missing_field_is_named_and_the_recording_with_it(tmp_path: Path) -> N
     path = tmp_path / "c.mcap"
     with CampaignRecorder(path, {}) as rec:
         rec.write("/campaign/poses", doc)
-    with pytest.raises(InputError) as raised:
-        read_recording(path).pose_records()
-    assert str(raised.value) == f"{path}: /campaign/poses: message 1: std_mm: missing"
+    recording = read_recording(path)
+    assert recording.pose_records() == []  # left out, and said so
+    assert recording.bad == [f"{path}: /campaign/poses sequence 1: std_mm: missing"]
     assert PoseRecord.from_json(_good()).to_json() == _good()  # optional fields stay absent

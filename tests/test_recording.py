@@ -161,3 +161,61 @@ def test_a_segment_cut_before_its_header_is_an_empty_recording(tmp_path: Path, s
     path.write_bytes(b"\x89MCAP0\r\n"[:size])
     recording = read_recording(path)
     assert recording.poses == [] and recording.truncated == [path]
+
+
+def test_foreign_channels_are_skipped_and_bad_pose_records_named_without_losing_good_ones(
+    tmp_path: Path, simulated: tuple[Measurements, Measurements]
+) -> None:
+    """A file another program also wrote into (a camera's binary channel), with a few broken
+    pose records among 30 good ones: every good pose is kept, each bad one is named by file,
+    topic and sequence with the field it gets wrong."""
+    from mcap.writer import Writer
+
+    data = simulated[0]
+    good = [pose_record(data, i).to_json() for i in range(30)]
+    bad: list[object] = [
+        {**good[0], "pose_index": "abc"},
+        {k: v for k, v in good[1].items() if k != "pose_index"},
+        [1, 2, 3],
+        {**good[2], "q_deg": [720.0, *good[2]["q_deg"][1:]]},
+    ]
+    path = tmp_path / "mixed.mcap"
+    with path.open("wb") as handle:
+        writer = Writer(handle)
+        writer.start()
+        schema = writer.register_schema(
+            "katanad.CampaignPose", "jsonschema", schema_text("katanad.CampaignPose").encode()
+        )
+        poses = writer.register_channel("/campaign/poses", "json", schema)
+        camera = writer.register_channel("/camera/image", "cdr", 0)
+        sequence = 0
+        for i, message in enumerate(good):
+            sequence += 1
+            writer.add_message(poses, i, json.dumps(message).encode(), i, sequence)
+            writer.add_message(camera, i, b"\x00\xff\x10 not json", i, i)
+            if i % 7 == 3 and bad:  # a broken record every few poses
+                sequence += 1
+                writer.add_message(poses, i, json.dumps(bad.pop(0)).encode(), i, sequence)
+        sequence += 1
+        writer.add_message(poses, 99, b"{not json", 99, sequence)
+        writer.finish()
+    recording = read_recording(path)
+    assert recording.truncated == []
+    assert recording.foreign == {"/camera/image": 30}
+    assert [r.pose_index for r in recording.pose_records()] == list(range(30))
+    assert len(recording.bad) == 5
+    assert all(line.startswith(f"{path}: /campaign/poses sequence ") for line in recording.bad)
+    reasons = "\n".join(recording.bad)
+    for why in (
+        'pose_index: expected an integer >= 0, got "abc"',
+        "pose_index: missing",
+        "expected a JSON object, got [1, 2, 3]",
+        "q_deg: joint 1 at 720 deg is outside its limits [-169.5, 169.5]",
+        "not a JSON message",
+    ):
+        assert why in reasons
+    done = run_katanad("calibrate", str(path), "--holdout", "0", "--json", timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["calibration"]["poses"] == 30
+    assert done.stderr.count("; left out") == 5 and "Traceback" not in done.stderr
+    assert "cut short" not in done.stderr

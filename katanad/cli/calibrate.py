@@ -84,10 +84,20 @@ def _candidates(text: str) -> tuple[str, ...]:
     return names
 
 
+_SHOWN_BAD = 10  # bad records named one by one; the rest counted
+
+
 def load_measurements(path: Path) -> tuple[Measurements, tuple[str, ...]]:
     """Poses and split labels from a CSV, or from a campaign's MCAP file(s) or directory."""
     if path.is_dir() or path.suffix.lower() == ".mcap":
         recording = read_recording(*campaign_segments(path))
+        for line in recording.bad[:_SHOWN_BAD]:
+            print(f"katanad: {line}; left out", file=sys.stderr)
+        if len(recording.bad) > _SHOWN_BAD:
+            print(
+                f"katanad: and {len(recording.bad) - _SHOWN_BAD} more bad record(s) left out",
+                file=sys.stderr,
+            )
         data, split = measurements_from_recording(recording)
         for cut in recording.truncated:
             print(

@@ -17,9 +17,13 @@ from katanad.drivers.katana.arm import JointState
 from katanad.drivers.tracker import PoseSample
 from katanad.errors import InputError
 from katanad.kinematics.forward import euler_zxz
+from katanad.kinematics.model import JOINT_LIMITS, N_JOINTS
 
 #: The JSON Schema (``protocols/schemas/<name>.json``) this record conforms to.
 SCHEMA = "katanad.CampaignPose"
+
+#: How far past a joint limit a recorded encoder reading may lie (deg).
+READING_TOLERANCE_DEG = 1.0
 
 #: Which set a pose belongs to: calibration, held-out validation, or verification.
 SPLITS = ("calib", "valid", "verify")
@@ -93,7 +97,7 @@ class PoseRecord:
         fields = _Fields(doc, where)
         return cls(
             pose_index=fields.integer("pose_index", minimum=0),
-            q_deg=fields.numbers("q_deg", 5),
+            q_deg=fields.joint_angles("q_deg"),
             encoder=fields.integers("encoder", 5),
             position_mm=fields.numbers("position_mm", 3),
             orientation_deg=fields.nullable_numbers("orientation_deg", 3),
@@ -155,6 +159,18 @@ class _Fields:
         values = self._floats(name, self._array(name, count, absent=False, null=False))
         assert values is not None  # neither absent nor null: _array has raised
         return values
+
+    def joint_angles(self, name: str) -> Numbers:
+        """Five joint angles the encoders can have read: inside the joint limits, give or take
+        ``READING_TOLERANCE_DEG`` (a settled servo may sit a count or two past a limit)."""
+        q = self.numbers(name, N_JOINTS)
+        for j, (angle, (lo, hi)) in enumerate(zip(q, JOINT_LIMITS, strict=True), start=1):
+            if not lo - READING_TOLERANCE_DEG <= angle <= hi + READING_TOLERANCE_DEG:
+                raise InputError(
+                    f"{self.where}: {name}: joint {j} at {angle:g} deg is outside its limits "
+                    f"[{lo:g}, {hi:g}]"
+                )
+        return q
 
     def nullable_numbers(self, name: str, count: int) -> Numbers | None:
         return self._floats(name, self._array(name, count, absent=False, null=True))
