@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import io
 from pathlib import Path
 
 import numpy as np
@@ -12,10 +11,10 @@ import yaml
 from cli import run_katanad
 
 from katanad.campaign.poses import plan_poses
-from katanad.cli.progress import ProgressLine
 from katanad.errors import InputError
 from katanad.interchange.csv import read_joint_angles
 from katanad.plan import SCHEMA, load_plan, reference, validate
+from katanad.progress import Throttled
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANS = ROOT / "config" / "plans"
@@ -169,11 +168,11 @@ def test_pose_planning_tells_each_stage_and_how_far_it_is() -> None:
     assert done == total == len(ordering)
 
 
-def test_progress_lines_are_quiet_for_quick_work_then_once_a_second() -> None:
+def test_progress_is_quiet_for_quick_work_then_once_a_second() -> None:
     now = [0.0]
-    out = io.StringIO()
-    line = ProgressLine("katanad poses", stream=out, clock=lambda: now[0])
+    shown: list[str] = []
+    line = Throttled(shown.append, clock=lambda: now[0])
     for t, message in [(0.5, "a"), (0.99, "b"), (1.0, "c"), (1.5, "d"), (2.1, "e"), (2.2, "f")]:
         now[0] = t
         line(message)
-    assert out.getvalue().splitlines() == ["katanad poses: c", "katanad poses: e"]
+    assert shown == ["c", "e"]

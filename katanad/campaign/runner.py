@@ -62,6 +62,7 @@ from katanad.interchange.params import check_writable, read_parameters, write_pa
 from katanad.interchange.yaml_input import read_yaml
 from katanad.kinematics.model import FloatArray, parameters_from_mapping, parameters_to_mapping
 from katanad.plan import Plan, validate
+from katanad.progress import Throttled
 from katanad.recording.pose_record import PoseRecord
 from katanad.recording.reader import Recording, read_recording
 from katanad.recording.writer import CampaignRecorder
@@ -149,7 +150,7 @@ class Campaign:
             plan_file.write_text(
                 yaml.safe_dump(self.plan.document(), sort_keys=False), encoding="utf-8"
             )
-        poses = plan_poses(self.plan)
+        poses = plan_poses(self.plan, Throttled(self._planning))
         split = self._split(len(poses.q_deg))
         done = {r.pose_index for r in self._earlier.pose_records()}
         if hardware is not None:  # the caller (the service) owns the bus and its lock
@@ -444,6 +445,10 @@ class Campaign:
         event = payloads.campaign_event(kind, message, pose_index, self.campaign_id)
         rec.event(event)
         self.telemetry.publish("campaign/events", event)
+
+    def _planning(self, message: str) -> None:
+        """Progress while the poses are planned (a 1000-pose plan takes a minute or more)."""
+        self._progress(f"planning: {message}", 0, self.plan.poses.count)
 
     def _progress(self, phase: str, pose: int, poses: int) -> None:
         elapsed = time.monotonic() - self._started

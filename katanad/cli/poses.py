@@ -7,10 +7,10 @@ from pathlib import Path
 
 from katanad.calibration.problem import Measurements
 from katanad.campaign.poses import describe, plan_poses
-from katanad.cli.progress import ProgressLine
 from katanad.interchange.csv import write_measurements
 from katanad.kinematics.forward import forward_kinematics
 from katanad.plan import load_plan
+from katanad.progress import Throttled, stderr_line
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -21,7 +21,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    poses = plan_poses(load_plan(args.plan), ProgressLine("katanad poses"))
+    poses = plan_poses(load_plan(args.plan), Throttled(stderr_line("katanad poses")))
     print(describe(poses))
     if args.csv is not None:
         q = poses.q_deg
