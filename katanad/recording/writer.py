@@ -1,4 +1,4 @@
-"""One MCAP file per campaign, written as it happens (DESIGN.md section 8).
+"""One MCAP file per campaign, written as it happens (docs/ARCHITECTURE.md §8).
 
 Messages are JSON on channels whose JSON Schemas live in ``protocols/schemas``. The recorder
 flushes the chunk in progress and fsyncs after every completed pose (and every event), so a
