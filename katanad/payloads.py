@@ -18,7 +18,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from katanad import __version__
-from katanad.drivers.katana.arm import JointState, StoredModel
+from katanad.arm import JointState, StoredModel
 from katanad.drivers.tracker import PoseSample, TrackerFrame
 from katanad.kinematics.model import FloatArray, parameters_to_mapping
 

@@ -14,9 +14,10 @@ from pathlib import Path
 
 import pytest
 
+from katanad.arm.canopen_arm import CanopenArm
 from katanad.drivers.emulator.arm import ArmEmulator
 from katanad.drivers.emulator.socketcand import SocketcandServer
-from katanad.drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
+from katanad.drivers.katana.config import ArmSettings, BusConfig
 from katanad.emulation.physics import TruthPhysics
 from katanad.emulation.truth import Truth
 from katanad.kinematics.model import PAPER_TABLE2, FloatArray, parameters_from_mapping
@@ -37,7 +38,7 @@ class Rig:
     truth: Truth
     channel: str = field(default_factory=lambda: f"katanad-test-{uuid.uuid4().hex}")
     server: SocketcandServer | None = None
-    arms: list[KatanaArm] = field(default_factory=list)
+    arms: list[CanopenArm] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.physics = TruthPhysics(self.truth)
@@ -60,9 +61,15 @@ class Rig:
             "socketcand", "can0", options={"host": "127.0.0.1", "port": self.server.port}
         )
 
-    def connect(self, home: bool = True, settings: ArmSettings = SETTINGS) -> KatanaArm:
-        arm = KatanaArm(self.bus, settings)
+    def connect(
+        self, home: bool = True, settings: ArmSettings = SETTINGS, enable: bool = True
+    ) -> CanopenArm:
+        """The arm opened, enabled (unless not ``enable``) and homed (unless not ``home``)."""
+        arm = CanopenArm(self.bus, settings)
         self.arms.append(arm)
+        arm.open()
+        if enable:
+            arm.enable()
         if home:
             arm.home()
         return arm
@@ -105,6 +112,6 @@ def rig(make_rig: RigFactory) -> Rig:
 
 
 @pytest.fixture
-def arm(rig: Rig) -> KatanaArm:
+def arm(rig: Rig) -> CanopenArm:
     """The driver connected to ``rig`` and homed."""
     return rig.connect()

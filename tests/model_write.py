@@ -14,10 +14,11 @@ import numpy as np
 import yaml
 from tcp_cut import CutPoint
 
+from katanad.arm.canopen_arm import CanopenArm
 from katanad.arm.coding import as_stored, link_records
 from katanad.drivers.katana import cia402 as od
-from katanad.drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
 from katanad.drivers.katana.cia402 import ALL_NODES
+from katanad.drivers.katana.config import ArmSettings, BusConfig
 from katanad.drivers.katana.errors import Holds
 from katanad.kinematics.model import N_PARAMETERS, NOMINAL, FloatArray
 from katanad.protocols.katana450 import eds_for_node
@@ -30,11 +31,11 @@ SET_A = as_stored(NOMINAL + np.linspace(0.01, 0.05, N_PARAMETERS))
 SET_B = as_stored(NOMINAL - np.linspace(0.02, 0.06, N_PARAMETERS))
 
 
-def socketcand_arm(port: int) -> KatanaArm:
-    """The driver on the socketcand bus at 127.0.0.1:``port`` (250 ms heartbeats: a loaded
-    2-core machine can stall a process for a few hundred ms)."""
+def socketcand_arm(port: int) -> CanopenArm:
+    """The arm on the socketcand bus at 127.0.0.1:``port``, opened by ``with`` (250 ms
+    heartbeats: a loaded 2-core machine can stall a process for a few hundred ms)."""
     options = {"host": "127.0.0.1", "port": port}
-    return KatanaArm(
+    return CanopenArm(
         BusConfig("socketcand", "can0", options=options), ArmSettings(heartbeat_ms=250)
     )
 

@@ -9,10 +9,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pytest
 
+from katanad.arm.canopen_arm import CanopenArm
 from katanad.arm.coding import as_stored, counts_to_model, model_to_counts
+from katanad.arm.interface import StoredModel
 from katanad.drivers.errors import DriverInputError
 from katanad.drivers.katana import cia402 as co
-from katanad.drivers.katana.arm import ArmSettings, KatanaArm, StoredModel
+from katanad.drivers.katana.config import ArmSettings
 from katanad.drivers.katana.encoding import ENCODER_OFFSET
 from katanad.drivers.katana.errors import (
     BusError,
@@ -61,14 +63,14 @@ def test_power_on_needs_homing_and_refuses_moves_until_homed(rig: Rig) -> None:
     np.testing.assert_array_equal(state.counts, ENCODER_OFFSET.astype(int))
 
 
-def test_read_positions_counts_and_model_angles(rig: Rig, arm: KatanaArm) -> None:
+def test_read_positions_counts_and_model_angles(rig: Rig, arm: CanopenArm) -> None:
     state = arm.read_positions()
     np.testing.assert_array_equal(state.counts, _emulated_counts(rig))
     np.testing.assert_allclose(state.q_deg, counts_to_model(state.counts))
     assert state.target_reached
 
 
-def test_five_joint_move_starts_and_arrives_together(rig: Rig, arm: KatanaArm) -> None:
+def test_five_joint_move_starts_and_arrives_together(rig: Rig, arm: CanopenArm) -> None:
     state = arm.move_to(TARGET)
     records = [rig.emulator.motion_record(j) for j in co.JOINT_NODES]
     assert len({r.start for r in records}) == 1  # one SYNC started all five
@@ -90,7 +92,7 @@ def test_move_in_emulated_time_arrives_together(make_rig: RigFactory) -> None:
     np.testing.assert_allclose(state.q_deg, TARGET, atol=0.02)
 
 
-def test_out_of_limit_target_is_refused_before_anything_moves(rig: Rig, arm: KatanaArm) -> None:
+def test_out_of_limit_target_is_refused_before_anything_moves(rig: Rig, arm: CanopenArm) -> None:
     before = [rig.emulator.motion_record(j) for j in co.JOINT_NODES]
     counts = _emulated_counts(rig)
     with pytest.raises(LimitError, match="joint 2") as info:
@@ -100,7 +102,7 @@ def test_out_of_limit_target_is_refused_before_anything_moves(rig: Rig, arm: Kat
     np.testing.assert_array_equal(_emulated_counts(rig), counts)
 
 
-def test_collision_is_reported_with_its_joint_and_the_arm_holds(rig: Rig, arm: KatanaArm) -> None:
+def test_collision_is_reported_with_its_joint_and_the_arm_holds(rig: Rig, arm: CanopenArm) -> None:
     rig.emulator.force_following_error(3)
     with pytest.raises(FollowingError, match="joint 3") as info:
         arm.move_to(TARGET)
@@ -114,7 +116,7 @@ def test_collision_is_reported_with_its_joint_and_the_arm_holds(rig: Rig, arm: K
     np.testing.assert_allclose(arm.move_to(TARGET).q_deg, TARGET, atol=0.02)
 
 
-def test_lost_node_detected_within_three_heartbeat_periods(rig: Rig, arm: KatanaArm) -> None:
+def test_lost_node_detected_within_three_heartbeat_periods(rig: Rig, arm: CanopenArm) -> None:
     arm.check()
     rig.emulator.silence(4)
     silenced = time.monotonic()
@@ -144,7 +146,7 @@ def test_node_lost_during_a_move_halts_the_others(make_rig: RigFactory) -> None:
     assert all(rig.emulator.drives[j].state == "quick_stop" for j in (1, 3, 4, 5))
 
 
-def test_parameters_written_read_back_stored_and_survive_restart(rig: Rig, arm: KatanaArm) -> None:
+def test_parameters_written_read_back_stored_and_survive_restart(rig: Rig, arm: CanopenArm) -> None:
     model = arm.write_model(CALIBRATED, calibration_id=7, stamp=1_765_520_000)
     np.testing.assert_array_equal(model.params, as_stored(CALIBRATED))
     assert set(model.calibration_ids.values()) == {7}
@@ -157,7 +159,7 @@ def test_parameters_written_read_back_stored_and_survive_restart(rig: Rig, arm: 
 
 
 @pytest.mark.parametrize(("node", "index"), [(4, co.LINK_PARAMETERS), (5, co.STORE_PARAMETERS)])
-def test_failed_write_is_rolled_back(rig: Rig, arm: KatanaArm, node: int, index: int) -> None:
+def test_failed_write_is_rolled_back(rig: Rig, arm: CanopenArm, node: int, index: int) -> None:
     first = arm.write_model(CALIBRATED, calibration_id=1)
     rig.emulator.refuse_sdo_write(node, index)
     with pytest.raises(ParameterWriteError, match="restored") as info:
@@ -169,7 +171,7 @@ def test_failed_write_is_rolled_back(rig: Rig, arm: KatanaArm, node: int, index:
     _assert_same_model(rig.connect(home=False).read_model(), first)
 
 
-def test_lost_frames_are_retried(rig: Rig, arm: KatanaArm) -> None:
+def test_lost_frames_are_retried(rig: Rig, arm: CanopenArm) -> None:
     rig.emulator.drop_frames(0x580 + 2)  # one SDO response
     rig.emulator.drop_frames(0x180 + 3)  # one TPDO
     _assert_same_model(arm.read_model(), arm.model)
@@ -192,7 +194,7 @@ def test_no_thread_left_after_close(make_rig: RigFactory) -> None:
     assert set(threading.enumerate()) == before
 
 
-def test_emcy_is_reported_with_its_node_and_code(rig: Rig, arm: KatanaArm) -> None:
+def test_emcy_is_reported_with_its_node_and_code(rig: Rig, arm: CanopenArm) -> None:
     rig.emulator.nodes[2].emcy.send(0x4310, 0x08)  # drive over-temperature
     with pytest.raises(EmergencyError, match=r"joint 2.*0x4310") as info:
         for _ in range(100):
@@ -202,17 +204,17 @@ def test_emcy_is_reported_with_its_node_and_code(rig: Rig, arm: KatanaArm) -> No
     arm.check()  # reported once
 
 
-def test_slow_nodes_still_answer(rig: Rig, arm: KatanaArm) -> None:
+def test_slow_nodes_still_answer(rig: Rig, arm: CanopenArm) -> None:
     rig.emulator.delay_frames(0.01)  # every frame from the arm 10 ms late
     np.testing.assert_allclose(arm.move_to(TARGET).q_deg, TARGET, atol=0.02)
 
 
-def test_bad_velocity_is_refused(rig: Rig, arm: KatanaArm) -> None:
+def test_bad_velocity_is_refused(rig: Rig, arm: CanopenArm) -> None:
     with pytest.raises(DriverInputError, match="velocity"):
         arm.move_to(TARGET, velocity_deg_s=0.0)
 
 
-def test_a_halted_arm_refuses_to_move_until_recovered(rig: Rig, arm: KatanaArm) -> None:
+def test_a_halted_arm_refuses_to_move_until_recovered(rig: Rig, arm: CanopenArm) -> None:
     before = arm.read_positions()
     arm.halt()
     with pytest.raises(BusError, match="halted"):

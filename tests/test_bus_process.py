@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from katanad.arm.canopen_arm import CanopenArm
 from katanad.arm.coding import as_stored
-from katanad.drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
+from katanad.drivers.katana.config import ArmSettings, BusConfig
 from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,15 +55,17 @@ def emulator_process(state: Path) -> Iterator[int]:
     assert "Traceback" not in err
 
 
-def _connect(port: int) -> KatanaArm:
+def _connect(port: int) -> CanopenArm:
+    """The arm on the emulator process's socketcand port, opened by ``with``."""
     bus = BusConfig("socketcand", "can0", options={"host": "127.0.0.1", "port": port})
-    return KatanaArm(bus, ArmSettings(heartbeat_ms=100))
+    return CanopenArm(bus, ArmSettings(heartbeat_ms=100))
 
 
 def test_driver_moves_and_calibrates_an_arm_in_another_process(tmp_path: Path) -> None:
     calibrated = parameters_from_mapping(PAPER_TABLE2)
     with emulator_process(tmp_path) as port, _connect(port) as arm:
         assert arm.needs_homing()
+        arm.enable()
         arm.home()
         np.testing.assert_allclose(arm.move_to(TARGET).q_deg, TARGET, atol=0.02)
         arm.write_model(calibrated, calibration_id=42)

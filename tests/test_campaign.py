@@ -91,13 +91,13 @@ def test_unwritable_output_is_refused_before_anything_moves(tmp_path: Path) -> N
 
 
 def test_a_can_plan_names_its_python_can_bus() -> None:
-    from katanad.campaign.hardware import bus_config
+    from katanad.arm.backends import bus_config
     from katanad.plan import validate
 
     socketcand = bus_config(
         validate(
             {"bus": {"kind": "can", "interface": "socketcand", "host": "127.0.0.1", "port": 29536}}
-        )
+        )["bus"]
     )
     assert (socketcand.interface, socketcand.channel, socketcand.bitrate) == (
         "socketcand",
@@ -115,7 +115,7 @@ def test_a_can_plan_names_its_python_can_bus() -> None:
                     "bitrate": 500_000,
                 }
             }
-        )
+        )["bus"]
     )
     assert (pcan.interface, pcan.channel, pcan.bitrate, dict(pcan.options)) == (
         "pcan",

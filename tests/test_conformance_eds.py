@@ -19,9 +19,10 @@ import pytest
 from canopen.objectdictionary import ODArray, ODRecord, ODVariable
 from canopen_monitor.parse.eds import load_eds_file
 
+from katanad.arm.canopen_arm import CanopenArm
 from katanad.drivers.emulator.arm import ArmEmulator
 from katanad.drivers.katana import cia402 as co
-from katanad.drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
+from katanad.drivers.katana.config import ArmSettings, BusConfig
 from katanad.drivers.katana.errors import FollowingError
 from katanad.emulation.physics import TruthPhysics
 from katanad.protocols.katana450 import GRIPPER_EDS, JOINT_EDS
@@ -188,8 +189,10 @@ def test_emcy_arrives_on_the_cob_id_the_node_declares(tmp_path: Path) -> None:
             network.disconnect()
         listener = can.Bus(interface="virtual", channel=channel)
         notifier = can.Notifier(listener, [on_frame], timeout=0.05)
-        arm = KatanaArm(BusConfig("virtual", channel), ArmSettings(boot_timeout_s=3.0))
+        arm = CanopenArm(BusConfig("virtual", channel), ArmSettings(boot_timeout_s=3.0))
         try:
+            arm.open()
+            arm.enable()
             arm.home()
             emulator.force_following_error(3)
             with pytest.raises(FollowingError):

@@ -19,11 +19,12 @@ import yaml
 from campaign_plans import TRUTH, small_plan
 from cli import run_katanad
 
+from katanad.arm.canopen_arm import CanopenArm
 from katanad.campaign.hardware import Emulators, connect, start_emulators
 from katanad.campaign.lock import RobotLock
 from katanad.campaign.runner import Campaign, Outcome
 from katanad.drivers.emulator.arm import ArmEmulator
-from katanad.drivers.katana.arm import BusConfig, KatanaArm
+from katanad.drivers.katana.config import BusConfig
 from katanad.emulation.physics import TruthPhysics
 from katanad.emulation.truth import load_truth
 from katanad.plan import Plan
@@ -167,7 +168,7 @@ def test_restart_between_write_and_store_keeps_the_old_set(tmp_path: Path) -> No
     channel = f"restart-{os.getpid()}"
     with (
         ArmEmulator(channel, physics, speed=0, state_dir=state),
-        KatanaArm(BusConfig("virtual", channel)) as arm,
+        CanopenArm(BusConfig("virtual", channel)) as arm,
     ):
         old = arm.read_model()
         new = old.params.copy()
@@ -177,10 +178,10 @@ def test_restart_between_write_and_store_keeps_the_old_set(tmp_path: Path) -> No
         newer[6] += 0.05
         # Written into every node but not stored: the power goes before 0x1010.
         for node in range(1, 7):
-            arm._write_node_model(node, _records(newer)[node], 1_800_000_100, 8)
+            arm.driver._models.write_node_model(node, _records(newer)[node], 1_800_000_100, 8)
     with (
         ArmEmulator(channel, physics, speed=0, state_dir=state),
-        KatanaArm(BusConfig("virtual", channel)) as arm,
+        CanopenArm(BusConfig("virtual", channel)) as arm,
     ):
         after = arm.read_model()
     np.testing.assert_allclose(after.params, new, atol=1e-4)

@@ -7,9 +7,10 @@ import uuid
 
 import numpy as np
 
+from katanad.arm.canopen_arm import CanopenArm
 from katanad.drivers.emulator.arm import ArmEmulator
 from katanad.drivers.emulator.tracker import TrackerEmulator, TrackerEmulatorConfig
-from katanad.drivers.katana.arm import ArmSettings, BusConfig, KatanaArm
+from katanad.drivers.katana.config import ArmSettings, BusConfig
 from katanad.drivers.tracker.ndi_client import NdiClient
 from katanad.drivers.tracker.sampling import SamplingCriteria, sample_pose
 from katanad.drivers.tracker.transform import PAPER_BASE
@@ -30,8 +31,10 @@ def test_tracker_reports_the_moved_arm_where_the_truth_model_puts_it() -> None:
         TrackerEmulator(emulator, TrackerEmulatorConfig(rate_hz=1000.0)) as tracker,
         NdiClient("127.0.0.1", tracker.port, timeout_s=1.0) as client,
     ):
-        arm = KatanaArm(BusConfig(interface="virtual", channel=channel), ArmSettings())
+        arm = CanopenArm(BusConfig(interface="virtual", channel=channel), ArmSettings())
         try:
+            arm.open()
+            arm.enable()
             arm.home()
             for q in POSES:
                 read = arm.move_to(q).q_deg

@@ -30,9 +30,10 @@ from model_write import (
 )
 from tcp_cut import CuttableLink
 
+from katanad.arm.canopen_arm import CanopenArm
 from katanad.drivers.emulator.arm import ArmEmulator
 from katanad.drivers.katana import cia402 as od
-from katanad.drivers.katana.arm import BusConfig, KatanaArm
+from katanad.drivers.katana.config import BusConfig
 from katanad.drivers.katana.errors import ArmSet, Holds, ParameterWriteError
 from katanad.emulation.physics import TruthPhysics
 
@@ -107,7 +108,7 @@ def test_a_node_that_refuses_its_rollback_is_reported_as_it_is_while_the_bus_wor
     channel = f"katanad-wb-{uuid.uuid4().hex[:8]}"
     with (
         ArmEmulator(channel, TruthPhysics(), speed=0, state_dir=tmp_path) as emulator,
-        KatanaArm(BusConfig("virtual", channel)) as arm,
+        CanopenArm(BusConfig("virtual", channel)) as arm,
     ):
         arm.write_model(SET_A, 1, stamp=STAMP)
         checks = 0

@@ -2,10 +2,10 @@
 
 For each transport (python-can ``virtual`` in-process, and the loopback socketcand bridge) it
 measures, after a warm-up, the median and spread of:
-- position read: one SYNC and the five joints' TPDOs (``KatanaArm.read_positions``);
+- position read: one SYNC and the five joints' TPDOs (``CanopenArm.read_positions``);
 - parameter write: one confirmed SDO download of a REAL32 link parameter (0x2100:02, node 3);
-- model write: ``KatanaArm.write_model`` (6 nodes x 7 downloads, read-back, 0x1010 store);
-- move: ``KatanaArm.move_to`` between two poses with the emulator at speed 0 (bus overhead only,
+- model write: ``CanopenArm.write_model`` (6 nodes x 7 downloads, read-back, 0x1010 store);
+- move: ``CanopenArm.move_to`` between two poses with the emulator at speed 0 (bus overhead only,
   the cost per pose of a campaign on an instant arm).
 
     python tools/bench_bus.py [--repeat N]
@@ -27,10 +27,11 @@ import can
 import canopen
 import numpy as np
 
+from katanad.arm.canopen_arm import CanopenArm
 from katanad.drivers.emulator.arm import ArmEmulator
 from katanad.drivers.emulator.socketcand import SocketcandServer
 from katanad.drivers.katana import cia402 as co
-from katanad.drivers.katana.arm import BusConfig, KatanaArm
+from katanad.drivers.katana.config import BusConfig
 from katanad.emulation.physics import TruthPhysics
 from katanad.kinematics.model import NOMINAL
 from katanad.protocols.katana450 import JOINT_EDS
@@ -75,7 +76,8 @@ def _sdo_client(bus: BusConfig, node_id: int) -> Iterator[canopen.RemoteNode]:
 
 
 def _bench(bus: BusConfig, repeat: int) -> list[tuple[str, tuple[float, float, float]]]:
-    with KatanaArm(bus) as arm, _sdo_client(bus, 3) as node:
+    with CanopenArm(bus) as arm, _sdo_client(bus, 3) as node:
+        arm.enable()
         arm.home()
         a2 = node.sdo[co.LINK_PARAMETERS][2]
 

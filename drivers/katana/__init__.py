@@ -1,5 +1,8 @@
 """The Katana 450 motor-bus client (CANopen over python-can); see ``drivers.katana.arm``."""
 
-from .arm import ArmSettings, BusConfig, JointState, KatanaArm, StoredModel
+from .arm import KatanaArm
+from .config import ArmSettings, BusConfig
+from .link import JointSample
+from .model_store import StoredRecords
 
-__all__ = ["ArmSettings", "BusConfig", "JointState", "KatanaArm", "StoredModel"]
+__all__ = ["ArmSettings", "BusConfig", "JointSample", "KatanaArm", "StoredRecords"]

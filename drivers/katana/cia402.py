@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from enum import IntEnum
 
+from canopen.profiles.p402 import State402
+
 JOINT_NODES: tuple[int, ...] = (1, 2, 3, 4, 5)
 GRIPPER_NODE = 6
 ALL_NODES: tuple[int, ...] = (*JOINT_NODES, GRIPPER_NODE)
@@ -48,11 +50,11 @@ EMCY_FOLLOWING_ERROR = 0x8611
 class Control(IntEnum):
     """Controlword values the driver sends (CiA 402 device control commands)."""
 
-    SHUTDOWN = 0x0006
-    SWITCH_ON = 0x0007
-    ENABLE_OPERATION = 0x000F
-    QUICK_STOP = 0x000B
-    FAULT_RESET = 0x0080
+    SHUTDOWN = State402.CW_SHUTDOWN
+    SWITCH_ON = State402.CW_SWITCH_ON  # also "disable operation" from OPERATION ENABLED
+    ENABLE_OPERATION = State402.CW_OPERATION_ENABLED
+    QUICK_STOP = 0x000B  # bit 2 clear; bits 0, 1, 3 kept as a drive in operation has them
+    FAULT_RESET = State402.CW_SWITCH_ON_DISABLED  # bit 7 (canopen names it by its target state)
     NEW_SET_POINT = 0x0010  # bit 4: start a move (profile position) or homing, on its rising edge
     CHANGE_IMMEDIATELY = 0x0020  # bit 5
 
@@ -74,10 +76,10 @@ class Status(IntEnum):
     FOLLOWING_ERROR = 1 << 13  # in homing mode: homing error
 
 
-#: The statusword state bits (CiA 402) of the drive states.
-SWITCH_ON_DISABLED_STATE = 0x0040
-READY_TO_SWITCH_ON_STATE = 0x0021
-SWITCHED_ON_STATE = 0x0023
-OPERATION_ENABLED_STATE = 0x0027
-QUICK_STOP_ACTIVE_STATE = 0x0007
-FAULT_STATE = 0x0008
+#: The statusword state bits (CiA 402) of the drive states, as canopen's State402 masks them.
+SWITCH_ON_DISABLED_STATE = State402.SW_MASK["SWITCH ON DISABLED"][1]
+READY_TO_SWITCH_ON_STATE = State402.SW_MASK["READY TO SWITCH ON"][1]
+SWITCHED_ON_STATE = State402.SW_MASK["SWITCHED ON"][1]
+OPERATION_ENABLED_STATE = State402.SW_MASK["OPERATION ENABLED"][1]
+QUICK_STOP_ACTIVE_STATE = State402.SW_MASK["QUICK STOP ACTIVE"][1]
+FAULT_STATE = State402.SW_MASK["FAULT"][1]

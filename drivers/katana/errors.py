@@ -53,6 +53,14 @@ class NotHomedError(BusError):
     """The joint's encoder is not referenced: run the mechanical-stop calibration first."""
 
 
+class EnableError(BusError):
+    """A drive did not reach the CiA 402 state it was commanded to (enable or disable)."""
+
+
+class NotEnabledError(BusError):
+    """A move or homing asked of drives that are not enabled (``enable()`` first)."""
+
+
 class HaltedError(BusError):
     """The arm was halted (``halt()`` or ``request_halt()``): it holds, and every move is refused
     until ``recover()``."""
@@ -177,9 +185,12 @@ class ParameterWriteError(BusError):
 class LimitError(DriverInputError):
     """A target outside the joints' software limits; refused before anything moved."""
 
-    def __init__(self, joint: int, value_deg: float, lower: float, upper: float) -> None:
+    def __init__(
+        self, joint: int, value: float, lower: float, upper: float, unit: str = "deg"
+    ) -> None:
+        shown = f"{value:.4f}" if unit == "deg" else f"{value:.0f}"
         super().__init__(
-            f"joint {joint}: target {value_deg:.4f} deg is outside the software limits "
-            f"[{lower:g}, {upper:g}] deg"
+            f"joint {joint}: target {shown} {unit} is outside the software limits "
+            f"[{lower:g}, {upper:g}] {unit}"
         )
         self.node = joint

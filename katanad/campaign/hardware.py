@@ -4,7 +4,8 @@
 driver, and the tracker over TCP. ``bus.kind: emulator`` first starts the arm emulator on a
 private python-can virtual channel and the tracker emulator on a free loopback port
 (:func:`start_emulators`), then connects to them through exactly the same driver and client
-code: the emulator stands in for the hardware, not for the driver.
+code: the emulator stands in for the hardware, not for the driver. The arm comes from the
+backend table (``katanad.arm.backends``), opened, then enabled: a campaign moves it.
 """
 
 from __future__ import annotations
@@ -18,9 +19,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from katanad.arm.backends import arm_for
+from katanad.arm.interface import Arm, JointState
 from katanad.calibration.problem import rotation_vector_matrix
 from katanad.campaign.stop import StopRequested, pause
-from katanad.drivers.katana.arm import ArmSettings, BusConfig, JointState, KatanaArm
+from katanad.drivers.katana.config import ArmSettings
 from katanad.drivers.tracker import (
     DEFAULT_GEOMETRY,
     BaseTransform,
@@ -39,7 +42,7 @@ if TYPE_CHECKING:  # the emulators load only when a plan asks for them
 
 @dataclass
 class Hardware:
-    arm: KatanaArm
+    arm: Arm
     tracker: FrameSource
     base: BaseTransform
 
@@ -75,19 +78,10 @@ def arm_settings(plan: Plan) -> ArmSettings:
     )
 
 
-def bus_config(plan: Plan) -> BusConfig:
-    """The python-can bus of a ``bus.kind: can`` plan."""
-    bus = plan["bus"]
-    options = {}
-    if bus["interface"] == "socketcand":
-        options = {"host": bus["host"] or "127.0.0.1", "port": bus["port"]}
-    return BusConfig(bus["interface"], bus["channel"], bus["bitrate"], options)
-
-
 _SETTLE_READS = 20
 
 
-def settle(arm: KatanaArm, plan: Plan, stop: threading.Event | None = None) -> JointState:
+def settle(arm: Arm, plan: Plan, stop: threading.Event | None = None) -> JointState:
     """Wait ``motion.settle_s``, then until two consecutive encoder reads agree within
     ``motion.settle_counts``: what is recorded is where the arm actually stands. A ``stop`` set
     meanwhile ends the wait at once (StopRequested)."""
@@ -153,12 +147,12 @@ def connect(plan: Plan, emulators: Emulators | None = None) -> Iterator[Hardware
         if bus["kind"] == "emulator":
             if emulators is None:
                 emulators = stack.enter_context(start_emulators(plan))
-            config = BusConfig("virtual", emulators.channel, bus["bitrate"])
+            bus = {**bus, "interface": "virtual", "channel": emulators.channel}
             host, port = "127.0.0.1", emulators.tracker.port
         else:
-            config = bus_config(plan)
             host, port = tracker["host"], tracker["port"]
-        arm = stack.enter_context(KatanaArm(config, arm_settings(plan)))
+        arm = stack.enter_context(arm_for(bus, arm_settings(plan)))
+        arm.enable()  # the campaign moves the arm; opening it alone enables nothing
         client = _tracker_client(plan, host, port)
         stack.enter_context(client)  # type: ignore[arg-type]
         yield Hardware(arm, client, base_transform(plan))

@@ -32,6 +32,7 @@ import numpy as np
 import yaml
 
 from katanad import __version__, payloads
+from katanad.arm import JointState, KatanaArm
 from katanad.calibration.identify import CalibrationResult, Options, identify
 from katanad.campaign.directory import prepare_directory, segment_path
 from katanad.campaign.hardware import Hardware, arm_settings, connect, settle
@@ -40,7 +41,6 @@ from katanad.campaign.measurements import measurements_from_recording
 from katanad.campaign.poses import PosePlan, candidate_names, plan_poses
 from katanad.campaign.stop import StopRequested
 from katanad.campaign.verify import Verification, verification_targets, verify
-from katanad.drivers.katana.arm import JointState, KatanaArm
 from katanad.drivers.katana.errors import (
     BusError,
     FollowingError,

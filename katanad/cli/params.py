@@ -1,7 +1,8 @@
 """``katanad params read|write|restore``: the kinematic model stored in the arm's nodes.
 
-The bus is the one a plan names (``--plan``); ``write`` and ``restore`` use the driver's
-all-or-nothing write (read back, store, roll back on any failure). ``restore`` is ``write`` of a
+The bus is the one a plan names (``--plan``), opened through the arm backends; no command here
+enables a drive (reading and writing the model needs none). ``write`` and ``restore`` use the
+driver's all-or-nothing write (read back, store, roll back on any failure). ``restore`` is ``write`` of a
 backup, e.g. the ``params-before.yaml`` every campaign leaves in its directory.
 
 Before anything is written the file must pass ``check_writable`` (REAL32 range, plausibility
@@ -26,9 +27,10 @@ from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
 
-from katanad.campaign.hardware import arm_settings, bus_config
+from katanad.arm.backends import arm_for
+from katanad.arm.interface import StoredModel
+from katanad.campaign.hardware import arm_settings
 from katanad.campaign.lock import RobotLock
-from katanad.drivers.katana.arm import KatanaArm, StoredModel
 from katanad.drivers.katana.errors import ParameterWriteError
 from katanad.errors import EXIT_FAULT, EXIT_OK, InputError
 from katanad.interchange.params import check_writable, read_parameters, write_parameters
@@ -69,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _read(args: argparse.Namespace, plan: Plan) -> int:
-    with RobotLock(plan.robot, plan["bus"]), KatanaArm(bus_config(plan), arm_settings(plan)) as arm:
+    with RobotLock(plan.robot, plan["bus"]), arm_for(plan["bus"], arm_settings(plan)) as arm:
         model = arm.model  # read as the connection opened
     _print_model(model)
     mixed = model.mixed()
@@ -96,7 +98,7 @@ def _write(args: argparse.Namespace, plan: Plan) -> int:
     with (
         _signals_recorded(received),
         RobotLock(plan.robot, plan["bus"]),
-        KatanaArm(bus_config(plan), arm_settings(plan)) as arm,
+        arm_for(plan["bus"], arm_settings(plan)) as arm,
     ):
         # Nothing goes to stdout before the write: a reader gone early (`| head`) must not end
         # the command before it wrote, with exit 0.

@@ -13,7 +13,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from katanad.drivers.katana.arm import JointState
+from katanad.arm import JointState
 from katanad.drivers.tracker import PoseSample
 from katanad.errors import InputError
 from katanad.kinematics.forward import euler_zxz

@@ -31,10 +31,10 @@ import numpy as np
 import zenoh
 
 from katanad import payloads
+from katanad.arm import JointState, KatanaArm, StoredModel
 from katanad.campaign.directory import campaign_directory, prepare_directory
 from katanad.campaign.hardware import Hardware, connect
 from katanad.campaign.lock import RobotLock
-from katanad.drivers.katana.arm import JointState, KatanaArm, StoredModel
 from katanad.drivers.katana.cia402 import Status
 from katanad.drivers.katana.errors import BusError
 from katanad.drivers.tracker import TrackerError

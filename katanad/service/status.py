@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from katanad.drivers.katana.arm import JointState
+from katanad.arm import JointState
 from katanad.drivers.katana.cia402 import Status
 from katanad.drivers.tracker import TrackerFrame
 from katanad.service.config import ServiceConfig

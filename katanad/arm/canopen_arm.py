@@ -1,0 +1,153 @@
+"""The arm interface over the CANopen driver (``katanad.drivers.katana``): model angles to and
+from encoder counts and the 23-vector to and from the nodes' records (``katanad.arm.coding``),
+with Table 1's joint limits as the software limits the driver writes to the drives and checks."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from katanad.arm.coding import (
+    SOFT_LIMITS_COUNTS,
+    counts_to_model,
+    link_records,
+    model_to_counts,
+    params_from_records,
+)
+from katanad.arm.interface import JointState, StoredModel
+from katanad.drivers.katana.arm import KatanaArm
+from katanad.drivers.katana.config import ArmSettings, BusConfig
+from katanad.drivers.katana.errors import BootError
+from katanad.drivers.katana.link import JointSample
+from katanad.drivers.katana.model_store import StoredRecords
+from katanad.drivers.katana.motion import check_limits
+from katanad.kinematics.model import JOINT_LIMITS, FloatArray
+
+
+def _state(sample: JointSample) -> JointState:
+    return JointState(sample.counts, sample.status, counts_to_model(sample.counts))
+
+
+def _model(stored: StoredRecords) -> StoredModel:
+    return StoredModel(
+        stored.records, stored.stamps, stored.calibration_ids, params_from_records(stored.records)
+    )
+
+
+class CanopenArm:
+    """A Katana 450 on a CANopen bus, as ``katanad.arm.interface.Arm``; ``driver`` is the
+    connection in the arm's own terms."""
+
+    def __init__(self, bus: BusConfig, settings: ArmSettings | None = None) -> None:
+        self.driver = KatanaArm(bus, SOFT_LIMITS_COUNTS, settings)
+        self._model: StoredModel | None = None
+
+    @property
+    def settings(self) -> ArmSettings:
+        return self.driver.settings
+
+    @settings.setter
+    def settings(self, settings: ArmSettings) -> None:
+        self.driver.settings = settings
+
+    @property
+    def model(self) -> StoredModel:
+        if self._model is None:
+            raise BootError(None, "the arm is not open; open() first")
+        return self._model
+
+    @model.setter
+    def model(self, model: StoredModel) -> None:
+        self._model = model
+
+    # -- life cycle --------------------------------------------------------------------------
+
+    def open(self) -> None:
+        self.driver.open()
+        assert self.driver.records is not None  # open() read them
+        self._model = _model(self.driver.records)
+
+    def enable(self) -> None:
+        self.driver.enable()
+
+    def disable(self) -> None:
+        self.driver.disable()
+
+    def close(self) -> None:
+        self.driver.close()
+
+    def __enter__(self) -> CanopenArm:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- state -------------------------------------------------------------------------------
+
+    def check(self) -> None:
+        self.driver.check()
+
+    def heartbeats(self) -> dict[int, tuple[float | None, int | None]]:
+        return self.driver.heartbeats()
+
+    def read_positions(self) -> JointState:
+        return _state(self.driver.read_positions())
+
+    def needs_homing(self) -> bool:
+        return self.driver.needs_homing()
+
+    # -- motion ------------------------------------------------------------------------------
+
+    def check_limits(self, q_deg: FloatArray) -> FloatArray:
+        """``q_deg`` as a (5,) array if every joint is inside Table 1's joint limits."""
+        inside: FloatArray = check_limits(
+            np.asarray(q_deg, dtype=float), JOINT_LIMITS, "deg", "joint angles"
+        )
+        return inside
+
+    def home(self, timeout_s: float | None = None) -> JointState:
+        return _state(self.driver.home(timeout_s))
+
+    def move_to(
+        self,
+        q_deg: FloatArray,
+        velocity_deg_s: float | None = None,
+        timeout_s: float | None = None,
+    ) -> JointState:
+        # Refused in the caller's terms first; the driver checks the counts again.
+        targets = model_to_counts(self.check_limits(q_deg))
+        return _state(self.driver.move_to(targets, velocity_deg_s, timeout_s))
+
+    def stop(self) -> None:
+        self.driver.stop()
+
+    def halt(self) -> None:
+        self.driver.halt()
+
+    def request_halt(self) -> None:
+        self.driver.request_halt()
+
+    @property
+    def halted(self) -> bool:
+        return self.driver.halted
+
+    def recover(self) -> None:
+        self.driver.recover()
+
+    # -- the stored model --------------------------------------------------------------------
+
+    def read_model(self) -> StoredModel:
+        return _model(self.driver.read_model())
+
+    def write_model(
+        self,
+        params: FloatArray,
+        calibration_id: int,
+        stamp: int | None = None,
+        should_stop: Callable[[], bool] | None = None,
+    ) -> StoredModel:
+        records = link_records(np.asarray(params, dtype=float))
+        self._model = _model(self.driver.write_model(records, calibration_id, stamp, should_stop))
+        return self._model

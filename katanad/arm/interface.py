@@ -1,0 +1,123 @@
+"""The arm as katanad drives it, over whichever bus: model joint angles (deg, Table 1's joint
+zero) and the 23-parameter kinematic model. The campaign, the service, ``katanad params`` and
+verification use this interface only; ``katanad.arm.backends`` picks its implementation by the
+plan's ``bus.kind``.
+
+Life cycle: constructing an arm connects nothing. ``open()`` connects and boots it and allows
+reading and writing the stored model; no drive is enabled by it. ``enable()`` powers the drives
+(confirmed per drive); only an enabled arm moves. ``disable()`` takes the drives out of
+operation; ``close()`` ends the connection and its threads, the arm keeps holding where it is.
+As a context manager an arm opens on entry and closes on exit.
+
+Thread contract: ``halt()`` and ``request_halt()`` are safe from any thread (``request_halt()``
+sets a flag only, so it is safe from a signal handler too), and ``halted`` may be read from any
+thread. Every other call belongs to the one thread that drives the arm, one call at a time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol, Self
+
+from katanad.drivers.katana.config import ArmSettings
+from katanad.drivers.katana.link import JointSample
+from katanad.drivers.katana.model_store import StoredRecords
+from katanad.kinematics.model import FloatArray
+
+
+@dataclass(frozen=True)
+class JointState(JointSample):
+    """All five joints sampled at one instant: encoder counts and statuswords, and the same
+    positions as model joint angles."""
+
+    q_deg: FloatArray  # (5,)
+
+
+@dataclass(frozen=True)
+class StoredModel(StoredRecords):
+    """The kinematic model the arm holds: each node's record, stamp and calibration id, and the
+    23 parameters those records hold."""
+
+    params: FloatArray  # (23,)
+
+
+class Arm(Protocol):
+    """One connection to an arm (see the module docstring for the life cycle and threads)."""
+
+    #: The driver's behaviour (heartbeat period, default velocity and acceleration, timeouts).
+    settings: ArmSettings
+    #: The stored model as ``open()`` read it, then as the last ``write_model()`` left it.
+    model: StoredModel
+
+    def open(self) -> None:
+        """Connect and boot the arm and read its stored model; enables no drive."""
+
+    def enable(self) -> None:
+        """Enable every drive; each confirmed enabled, else a fault naming the joint."""
+
+    def disable(self) -> None:
+        """Take every drive out of operation; moves are refused until ``enable()``."""
+
+    def close(self) -> None:
+        """End the connection and its threads; the arm keeps holding where it is."""
+
+    def __enter__(self) -> Self:
+        """``open()``, then the arm."""
+
+    def __exit__(self, *exc: object) -> None:
+        """``close()``."""
+
+    def check(self) -> None:
+        """Raise the first pending fault (an emergency, a node fallen silent)."""
+
+    def heartbeats(self) -> dict[int, tuple[float | None, int | None]]:
+        """Per node: seconds since it was last heard and its state (None if never heard)."""
+
+    def read_positions(self) -> JointState:
+        """All joint positions, sampled at one instant."""
+
+    def needs_homing(self) -> bool:
+        """Whether any joint's encoder is unreferenced (after power-on, before ``home()``)."""
+
+    def home(self, timeout_s: float | None = None) -> JointState:
+        """The power-on calibration: every joint against its mechanical stop."""
+
+    def move_to(
+        self,
+        q_deg: FloatArray,
+        velocity_deg_s: float | None = None,
+        timeout_s: float | None = None,
+    ) -> JointState:
+        """Move all five joints to ``q_deg`` (model angles, inside the joint limits): start
+        together, arrive together. Any fault on the way leaves the arm holding, then raises."""
+
+    def stop(self) -> None:
+        """Quick-stop every joint; the next move goes on from there."""
+
+    def halt(self) -> None:
+        """Quick-stop and latch, from any thread: later moves are refused until ``recover()``."""
+
+    def request_halt(self) -> None:
+        """Ask for a halt, flags only (any thread, a signal handler): a move in progress
+        quick-stops within one poll period; later moves are refused until ``recover()``."""
+
+    @property
+    def halted(self) -> bool:
+        """Whether a halt is latched or asked for."""
+
+    def recover(self) -> None:
+        """Reset the drives' faults, lift the halt latch and enable the drives again."""
+
+    def read_model(self) -> StoredModel:
+        """The kinematic model stored in the arm."""
+
+    def write_model(
+        self,
+        params: FloatArray,
+        calibration_id: int,
+        stamp: int | None = None,
+        should_stop: Callable[[], bool] | None = None,
+    ) -> StoredModel:
+        """Write, verify and store the 23 parameters: all or nothing (``ParameterWriteError``
+        says what the arm holds if it did not complete). Returns what the arm now holds."""
