@@ -1,7 +1,8 @@
 """``halt()`` from a second thread while the driving thread moves the arm, over and over.
 
-Each round one thread moves the arm back and forth (reading positions between moves) until a halt
-refuses it; another thread calls ``halt()`` at random moments of that. Afterwards every drive
+Each round one thread moves the arm back and forth, reading the encoders after every move (and
+after every move a halt refused); another thread, at a random moment of that, calls ``halt()``
+ten times in quick succession. Afterwards every drive
 must be quick-stopped and the arm still, and every position sample the driver returned must be
 exactly the answer to one SYNC: a bus recorder of its own keeps every TPDO the emulated nodes
 sent, and a sample that mixed two SYNC rounds, or missed a joint, matches none of them.
@@ -9,6 +10,7 @@ sent, and a sample that mixed two SYNC rounds, or missed a joint, matches none o
 
 from __future__ import annotations
 
+import itertools
 import random
 import threading
 import time
@@ -35,6 +37,7 @@ pytest_plugins = ("bus_fixtures",)
 POSES = (np.array([35.0, 60.0, -45.0, 20.0, -90.0]), np.array([39.0, 56.0, -41.0, 16.0, -86.0]))
 SETTINGS = ArmSettings(heartbeat_ms=100, boot_timeout_s=3.0, acceleration_deg_s2=800.0)
 ROUNDS = 20
+HALTS_PER_ROUND = 10
 _TPDO_1 = 0x180  # position actual value (INTEGER32) + statusword (UNSIGNED16) of node n: 0x180 + n
 
 
@@ -95,35 +98,45 @@ def test_halt_from_another_thread_leaves_the_arm_holding_and_samples_whole(
     rng = random.Random(11)
     samples: list[JointState] = []
     failures: list[BaseException] = []
-    try:
+    refusals = 0
 
-        def move_until_halted(refused: threading.Event) -> None:
-            try:
-                for i in range(1000):
+    def move_and_read(halting: threading.Event) -> None:
+        """Back and forth, reading the encoders after each move, until the halts are over; a
+        refused move (halted) does not end it: its reads go on, racing the halts' SYNCs."""
+        nonlocal refusals
+        try:
+            for i in itertools.count():
+                if not halting.is_set():
+                    return
+                try:
                     samples.append(arm.move_to(POSES[i % 2]))
-                    samples.append(arm.read_positions())
-            except HaltedError:
-                refused.set()
-            except BaseException as exc:  # reported by the test thread
-                failures.append(exc)
+                except HaltedError:
+                    refusals += 1
+                samples.append(arm.read_positions())
+        except BaseException as exc:  # reported by the test thread
+            failures.append(exc)
 
-        def halt_repeatedly(delays: list[float]) -> None:
-            for delay in delays:
-                time.sleep(delay)
-                arm.halt()
+    def halt_repeatedly(halting: threading.Event, delay: float) -> None:
+        time.sleep(delay)
+        for _ in range(HALTS_PER_ROUND):
+            arm.halt()
+            time.sleep(rng.uniform(0.0, 0.002))
+        halting.clear()
 
+    try:
         for _ in range(ROUNDS):
-            refused = threading.Event()
-            delays = [rng.uniform(0.0, 0.15 if speed == 0 else 0.4) for _ in range(3)]
-            mover = threading.Thread(target=move_until_halted, args=(refused,))
-            halter = threading.Thread(target=halt_repeatedly, args=(delays,))
+            halting = threading.Event()
+            halting.set()
+            delay = rng.uniform(0.0, 0.1 if speed == 0 else 0.3)
+            mover = threading.Thread(target=move_and_read, args=(halting,))
+            halter = threading.Thread(target=halt_repeatedly, args=(halting, delay))
             mover.start()
             halter.start()
             halter.join(timeout=30)
             mover.join(timeout=30)
             assert not mover.is_alive() and not halter.is_alive()
             assert failures == []
-            assert refused.is_set() and arm.halted
+            assert arm.halted  # nothing but recover() lifts it
             held = _settled(arm.read_positions)
             samples.append(held)
             assert {drive_state(int(s)) for s in held.status} == {"QUICK STOP ACTIVE"}
@@ -137,4 +150,4 @@ def test_halt_from_another_thread_leaves_the_arm_holding_and_samples_whole(
     answers = recorder.rounds()
     whole = [s for s in samples if _answer(s) in answers]
     assert len(whole) == len(samples), [_answer(s) for s in samples if _answer(s) not in answers]
-    assert len(samples) > 2 * ROUNDS  # moves completed between the halts, not only the holds
+    assert refusals >= ROUNDS  # every round's halts caught the mover in a move or before one
