@@ -39,7 +39,7 @@ from .config import ArmSettings, BusConfig
 from .errors import BootError
 from .link import JointSample, NodeLink
 from .model_store import ModelStore, StoredRecords
-from .motion import Motion, check_limits
+from .motion import Motion
 
 
 class KatanaArm:
@@ -134,13 +134,6 @@ class KatanaArm:
         return bool(self._link.unreferenced())
 
     # -- motion ------------------------------------------------------------------------------
-
-    def check_limits(self, target_counts: IntArray) -> IntArray:
-        """``target_counts`` as a (5,) array if every joint is inside the software limits."""
-        inside: IntArray = check_limits(
-            target_counts, self._motion.soft_limits, "counts", "encoder counts"
-        )
-        return inside
 
     def move_to(
         self,

@@ -16,8 +16,9 @@ from contextlib import contextmanager, suppress
 import can
 import numpy as np
 from canopen.profiles.p402 import State402
+from numpy.typing import ArrayLike, NDArray
 
-from ..arrays import IntArray
+from ..arrays import FloatArray, IntArray
 from ..errors import DriverInputError
 from . import cia402 as od
 from .cia402 import JOINT_NODES, Control, Status
@@ -44,11 +45,11 @@ def drive_state(statusword: int) -> str:
 
 
 def check_limits(
-    values: IntArray | np.ndarray, limits: np.ndarray, unit: str, what: str
-) -> np.ndarray:
+    values: ArrayLike, limits: NDArray[np.float64] | NDArray[np.int64], unit: str, what: str
+) -> FloatArray:
     """``values`` as a (5,) array if each is finite and inside its joint's [min, max] row of
     ``limits``; else the error names the first joint outside."""
-    v = np.asarray(values)
+    v = np.asarray(values, dtype=float)
     if v.shape != (len(JOINT_NODES),) or not np.all(np.isfinite(v)):
         raise DriverInputError(f"a target is {len(JOINT_NODES)} finite {what}, got {values!r}")
     outside = (v < limits[:, 0]) | (v > limits[:, 1])
@@ -178,10 +179,10 @@ class Motion:
         Each joint's velocity and acceleration are scaled by its share of the longest travel, so
         the five trapezoidal profiles have one shape and one duration.
         """
-        targets = check_limits(target_counts, self.soft_limits, "counts", "encoder counts")
-        if not np.all(targets == np.rint(targets)):
+        inside = check_limits(target_counts, self.soft_limits, "counts", "encoder counts")
+        if not np.all(inside == np.rint(inside)):
             raise DriverInputError(f"a target is whole encoder counts, got {target_counts!r}")
-        targets = targets.astype(np.int64)
+        targets = inside.astype(np.int64)
         settings = self._link.settings
         speed = settings.velocity_deg_s if velocity_deg_s is None else velocity_deg_s
         if not speed > 0:

@@ -102,10 +102,7 @@ class CanopenArm:
 
     def check_limits(self, q_deg: FloatArray) -> FloatArray:
         """``q_deg`` as a (5,) array if every joint is inside Table 1's joint limits."""
-        inside: FloatArray = check_limits(
-            np.asarray(q_deg, dtype=float), JOINT_LIMITS, "deg", "joint angles"
-        )
-        return inside
+        return check_limits(q_deg, JOINT_LIMITS, "deg", "joint angles")
 
     def home(self, timeout_s: float | None = None) -> JointState:
         return _state(self.driver.home(timeout_s))
