@@ -6,14 +6,22 @@ import threading
 import time
 from typing import TYPE_CHECKING
 
+import canopen
 import numpy as np
 import pytest
 
 from katanad.arm.canopen_arm import CanopenArm
-from katanad.arm.coding import as_stored, counts_to_model, model_to_counts
+from katanad.arm.coding import (
+    SOFT_LIMITS_COUNTS,
+    as_stored,
+    counts_to_model,
+    link_records,
+    model_to_counts,
+)
 from katanad.arm.interface import StoredModel
 from katanad.drivers.errors import DriverInputError
 from katanad.drivers.katana import cia402 as co
+from katanad.drivers.katana.arm import KatanaArm
 from katanad.drivers.katana.config import ArmSettings
 from katanad.drivers.katana.encoding import ENCODER_OFFSET
 from katanad.drivers.katana.errors import (
@@ -26,6 +34,7 @@ from katanad.drivers.katana.errors import (
     ParameterWriteError,
 )
 from katanad.kinematics.model import NOMINAL, PAPER_TABLE2, parameters_from_mapping
+from katanad.protocols.katana450 import eds_for_node
 
 if TYPE_CHECKING:
     from bus_fixtures import Rig, RigFactory
@@ -222,3 +231,34 @@ def test_a_halted_arm_refuses_to_move_until_recovered(rig: Rig, arm: CanopenArm)
     np.testing.assert_array_equal(arm.read_positions().counts, before.counts)  # nothing moved
     arm.recover()
     np.testing.assert_allclose(arm.move_to(TARGET).q_deg, TARGET, atol=0.02)
+
+
+def _observed_limits(channel: str, node_id: int) -> tuple[int, int]:
+    """A node's 0x607D as a plain canopen client on the channel reads it."""
+    network = canopen.Network()
+    node = network.add_node(node_id, str(eds_for_node(node_id)))
+    network.connect(interface="virtual", channel=channel)
+    try:
+        return int(node.sdo[co.SOFTWARE_LIMITS][1].raw), int(node.sdo[co.SOFTWARE_LIMITS][2].raw)
+    finally:
+        network.disconnect()
+
+
+def test_the_driver_speaks_counts_and_records_and_keeps_the_limits_it_is_given(rig: Rig) -> None:
+    home = ENCODER_OFFSET.astype(np.int64)  # homed, each joint stands at a mechanical stop
+    narrow = SOFT_LIMITS_COUNTS.copy()
+    narrow[1] = (home[1], home[1] + 1000)  # joint 2: its first 1000 counts off the stop
+    with KatanaArm(rig.bus, narrow, ArmSettings(heartbeat_ms=100, boot_timeout_s=3.0)) as driver:
+        assert _observed_limits(rig.channel, 2) == tuple(narrow[1])  # injected into the drive
+        assert driver.records is not None
+        assert dict(driver.records.records) == link_records(NOMINAL)  # raw, as the nodes hold
+        driver.enable()
+        np.testing.assert_array_equal(driver.home().counts, home)
+        before = [rig.emulator.motion_record(j) for j in co.JOINT_NODES]
+        with pytest.raises(LimitError, match=r"joint 2: target -29500 counts is outside"):
+            driver.move_to(home + np.array([0, 1500, 0, 0, 0]))  # inside Table 1, not inside these
+        assert [rig.emulator.motion_record(j) for j in co.JOINT_NODES] == before
+        inward = np.sign(SOFT_LIMITS_COUNTS.mean(axis=1) - home).astype(np.int64)  # off the stops
+        target = home + 900 * inward
+        state = driver.move_to(target)
+        assert np.all(np.abs(state.counts - target) <= 2) and not hasattr(state, "q_deg")
