@@ -22,6 +22,7 @@ from katanad.drivers.katana import cia402 as co
 from katanad.drivers.katana.cia402 import JOINT_NODES, Control
 from katanad.drivers.katana.config import BusConfig
 from katanad.drivers.katana.errors import EnableError, FollowingError, NotEnabledError
+from katanad.emulation.physics import TruthPhysics
 from katanad.interchange.params import write_parameters
 from katanad.kinematics.model import NOMINAL
 
@@ -87,7 +88,7 @@ class _Recorder(can.Listener):
 def recorded(tmp_path: Path) -> Iterator[tuple[str, ArmEmulator, _Recorder]]:
     channel = f"katanad-params-{uuid.uuid4().hex}"
     recorder = _Recorder()
-    with ArmEmulator(channel, speed=0, state_dir=tmp_path / "nvm") as emulator:
+    with ArmEmulator(channel, TruthPhysics(), speed=0, state_dir=tmp_path / "nvm") as emulator:
         bus = can.Bus(interface="virtual", channel=channel)
         notifier = can.Notifier(bus, [recorder], timeout=0.05)
         try:
