@@ -21,7 +21,12 @@ from katanad.drivers.emulator.arm import ArmEmulator
 from katanad.drivers.katana import cia402 as co
 from katanad.drivers.katana.cia402 import JOINT_NODES, Control
 from katanad.drivers.katana.config import BusConfig
-from katanad.drivers.katana.errors import EnableError, FollowingError, NotEnabledError
+from katanad.drivers.katana.errors import (
+    BootError,
+    EnableError,
+    FollowingError,
+    NotEnabledError,
+)
 from katanad.emulation.physics import TruthPhysics
 from katanad.interchange.params import write_parameters
 from katanad.kinematics.model import NOMINAL
@@ -42,6 +47,11 @@ def _states(rig: Rig) -> set[str]:
 
 
 def test_opening_enables_no_drive_and_only_an_enabled_arm_moves(rig: Rig) -> None:
+    unopened = CanopenArm(rig.bus)
+    with pytest.raises(BootError, match=r"open\(\) first"):
+        unopened.enable()
+    with pytest.raises(BootError, match=r"open\(\) first"):
+        unopened.model  # noqa: B018 - the property is what is tested
     arm = rig.connect(home=False, enable=False)
     assert _states(rig) == {"switch_on_disabled"}
     np.testing.assert_array_equal(arm.model.params, as_stored(NOMINAL))  # the model is readable

@@ -9,7 +9,6 @@ from typing import Any
 from katanad.arm.canopen_arm import CanopenArm
 from katanad.arm.interface import Arm
 from katanad.drivers.katana.config import ArmSettings, BusConfig
-from katanad.errors import InputError
 
 #: Builds the arm of a bus section with the given driver settings.
 ArmBackend = Callable[[Mapping[str, Any], ArmSettings], Arm]
@@ -37,11 +36,6 @@ BACKENDS: Mapping[str, ArmBackend] = {
 
 
 def arm_for(bus: Mapping[str, Any], settings: ArmSettings) -> Arm:
-    """The arm a bus section names, not yet opened (``with arm_for(...) as arm`` opens it)."""
-    try:
-        backend = BACKENDS[bus["kind"]]
-    except KeyError:
-        raise InputError(
-            f"bus.kind: expected one of {', '.join(BACKENDS)}, got {bus['kind']!r}"
-        ) from None
-    return backend(bus, settings)
+    """The arm a (validated) bus section names, not yet opened (``with arm_for(...) as arm``
+    opens it)."""
+    return BACKENDS[bus["kind"]](bus, settings)
