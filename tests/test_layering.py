@@ -10,10 +10,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 LOWER_LAYERS = ("drivers", "protocols")
-#: Folders that still import katanad while other work on issue 11 changes them (the CANopen
-#: driver's rework, and the transitional section of drivers/katana/encoding.py). The lead empties
-#: this list after merging that work; the last test below says when an entry has become stale.
-PENDING = ("drivers/katana",)
 #: The packages drivers/ and protocols/ are installed as: imports of these are their own.
 OWN = ("katanad.drivers", "katanad.protocols")
 
@@ -30,10 +26,6 @@ def _katanad_imports(path: Path) -> list[str]:
             continue
         found += [n for n in names if n.split(".")[0] == "katanad" and not n.startswith(OWN)]
     return found
-
-
-def _is_pending(path: Path) -> bool:
-    return any(path.is_relative_to(ROOT / folder) for folder in PENDING)
 
 
 def _lower_layer_modules() -> list[Path]:
@@ -73,32 +65,20 @@ def test_the_detector_sees_every_form_of_import(tmp_path: Path) -> None:
 
 
 def test_no_driver_or_protocol_module_imports_katanad() -> None:
-    checked = [p for p in _lower_layer_modules() if not _is_pending(p)]
-    assert any(p.is_relative_to(ROOT / "drivers" / "emulator") for p in checked)
+    checked = _lower_layer_modules()
+    assert any(p.is_relative_to(ROOT / "drivers" / "katana") for p in checked)
     offenders = {str(p.relative_to(ROOT)): _katanad_imports(p) for p in checked}
     assert {path: names for path, names in offenders.items() if names} == {}
 
 
 def test_importing_the_emulators_loads_no_application_code() -> None:
-    # Whatever a pending folder still imports is tolerated here (and only that), so this check
-    # tightens by itself to "nothing at all" as PENDING empties.
-    pending = sorted(
-        {name for p in _lower_layer_modules() if _is_pending(p) for name in _katanad_imports(p)}
-    )
-    tolerated = _loaded_application_modules(*pending) if pending else set()
-    assert "katanad.kinematics.forward" not in tolerated  # the emulators' old truth model
     loaded = _loaded_application_modules(
-        "katanad.drivers.emulator.arm", "katanad.drivers.emulator.tracker"
+        "katanad.drivers.emulator.arm",
+        "katanad.drivers.emulator.tracker",
+        "katanad.drivers.katana.arm",
     )
-    assert loaded - tolerated == set()
+    assert loaded == set()
     # The probe itself sees what the application's emulation side loads.
     assert {"katanad.kinematics.forward", "katanad.arm.coding"} <= _loaded_application_modules(
         "katanad.emulation.physics"
     )
-
-
-def test_every_pending_folder_still_needs_its_exemption() -> None:
-    for folder in PENDING:
-        modules = sorted((ROOT / folder).rglob("*.py"))
-        imports = [name for p in modules for name in _katanad_imports(p)]
-        assert imports, f"{folder} imports nothing from katanad any more: remove it from PENDING"
