@@ -2,8 +2,8 @@
 
 The bus is the one a plan names (``--plan``), opened through the arm backends; no command here
 enables a drive (reading and writing the model needs none). ``write`` and ``restore`` use the
-driver's all-or-nothing write (read back, store, roll back on any failure). ``restore`` is ``write`` of a
-backup, e.g. the ``params-before.yaml`` every campaign leaves in its directory.
+driver's all-or-nothing write (read back, store, roll back on any failure). ``restore`` is
+``write`` of a backup, e.g. the ``params-before.yaml`` every campaign leaves in its directory.
 
 Before anything is written the file must pass ``check_writable`` (REAL32 range, plausibility
 band), and the set the arm holds is saved next to the file (``FILE.before-<time>.yaml``), so
