@@ -91,6 +91,23 @@ def test_five_joint_move_starts_and_arrives_together(rig: Rig, arm: CanopenArm) 
     np.testing.assert_allclose(state.q_deg, TARGET, atol=0.02)
 
 
+def test_a_move_takes_the_acceleration_it_is_given(rig: Rig, arm: CanopenArm) -> None:
+    """The profile of one move, not the arm's settings: the service's campaigns move with the
+    plan's acceleration while the arm keeps the service's own."""
+    start = arm.read_positions().q_deg
+    arm.move_to(TARGET)
+    usual = max(rig.emulator.motion_record(j).duration for j in co.JOINT_NODES)
+    arm.move_to(start)
+    slow = arm.settings.acceleration_deg_s2 / 4
+    arm.move_to(TARGET, acceleration_deg_s2=slow)
+    gentle = max(rig.emulator.motion_record(j).duration for j in co.JOINT_NODES)
+    # A trapezoid takes d/v + v/a: a quarter of the acceleration adds 3 v/a to the move.
+    v, a = arm.settings.velocity_deg_s, arm.settings.acceleration_deg_s2
+    assert gentle - usual == pytest.approx(3 * v / a, rel=0.02)
+    with pytest.raises(DriverInputError, match="acceleration"):
+        arm.move_to(start, acceleration_deg_s2=0.0)
+
+
 def test_move_in_emulated_time_arrives_together(make_rig: RigFactory) -> None:
     rig = make_rig(speed=40.0)
     arm = rig.connect()

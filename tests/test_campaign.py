@@ -97,7 +97,7 @@ def test_a_can_plan_names_its_python_can_bus() -> None:
     socketcand = bus_config(
         validate(
             {"bus": {"kind": "can", "interface": "socketcand", "host": "127.0.0.1", "port": 29536}}
-        )["bus"]
+        ).bus
     )
     assert (socketcand.interface, socketcand.channel, socketcand.bitrate) == (
         "socketcand",
@@ -115,7 +115,7 @@ def test_a_can_plan_names_its_python_can_bus() -> None:
                     "bitrate": 500_000,
                 }
             }
-        )["bus"]
+        ).bus
     )
     assert (pcan.interface, pcan.channel, pcan.bitrate, dict(pcan.options)) == (
         "pcan",

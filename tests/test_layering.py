@@ -82,3 +82,16 @@ def test_importing_the_emulators_loads_no_application_code() -> None:
     assert {"katanad.kinematics.forward", "katanad.arm.coding"} <= _loaded_application_modules(
         "katanad.emulation.physics"
     )
+
+
+def test_no_module_does_so_much_that_it_runs_past_500_lines() -> None:
+    """One job per module (issue 11): a module past 500 lines is doing several."""
+    long = {
+        str(path.relative_to(ROOT)): n
+        for folder in ("katanad", *LOWER_LAYERS)
+        for path in (ROOT / folder).rglob("*.py")
+        if not path.is_relative_to(ROOT / "katanad" / "drivers")  # the symlinks to the layers
+        and not path.is_relative_to(ROOT / "katanad" / "protocols")
+        and (n := len(path.read_text(encoding="utf-8").splitlines())) > 500
+    }
+    assert long == {}

@@ -176,7 +176,9 @@ def test_a_closed_stdout_is_the_only_broken_pipe_that_means_piped_into_head() ->
     assert proc.stdout is not None
     proc.stdout.close()  # the reader has gone before the first line is printed
     _, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 0 and stderr == "", stderr
+    # Nothing but the planning progress (on stderr, which stays open), on a slow machine.
+    assert proc.returncode == 0, stderr
+    assert all(line.startswith("katanad poses: ") for line in stderr.splitlines()), stderr
 
 
 def test_params_write_into_a_closed_pipe_still_writes_before_it_exits_0(

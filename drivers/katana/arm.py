@@ -140,10 +140,11 @@ class KatanaArm:
         target_counts: IntArray,
         velocity_deg_s: float | None = None,
         timeout_s: float | None = None,
+        acceleration_deg_s2: float | None = None,
     ) -> JointSample:
         """Move all five joints to ``target_counts``; start together, arrive together (the
         profiles scaled by each joint's share of the longest travel)."""
-        return self._motion.move_to(target_counts, velocity_deg_s, timeout_s)
+        return self._motion.move_to(target_counts, velocity_deg_s, timeout_s, acceleration_deg_s2)
 
     def home(self, timeout_s: float | None = None) -> JointSample:
         """KNI's power-on calibration: each joint in turn drives to its mechanical stop, where its

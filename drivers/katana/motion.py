@@ -173,11 +173,13 @@ class Motion:
         target_counts: IntArray,
         velocity_deg_s: float | None = None,
         timeout_s: float | None = None,
+        acceleration_deg_s2: float | None = None,
     ) -> JointSample:
         """Move all five joints to ``target_counts``; start together, arrive together.
 
         Each joint's velocity and acceleration are scaled by its share of the longest travel, so
-        the five trapezoidal profiles have one shape and one duration.
+        the five trapezoidal profiles have one shape and one duration. Velocity and acceleration
+        not given are the settings'.
         """
         inside = check_limits(target_counts, self.soft_limits, "counts", "encoder counts")
         if not np.all(inside == np.rint(inside)):
@@ -187,6 +189,9 @@ class Motion:
         speed = settings.velocity_deg_s if velocity_deg_s is None else velocity_deg_s
         if not speed > 0:
             raise DriverInputError(f"velocity must be > 0 deg/s, got {speed}")
+        rate = settings.acceleration_deg_s2 if acceleration_deg_s2 is None else acceleration_deg_s2
+        if not rate > 0:
+            raise DriverInputError(f"acceleration must be > 0 deg/s^2, got {rate}")
         self._ready_to_move("moving again")
         self._require_homed()
         start = self._link.sample()
@@ -194,7 +199,7 @@ class Motion:
         travel = np.abs(targets - start.counts) / cpd  # joint degrees
         share = travel / travel.max() if travel.max() > 0 else np.ones(len(JOINT_NODES))
         velocity = speed * share
-        accel = settings.acceleration_deg_s2 * share
+        accel = rate * share
         start_cw = Control.ENABLE_OPERATION | Control.NEW_SET_POINT | Control.CHANGE_IMMEDIATELY
         try:
             with self._unless_halted():

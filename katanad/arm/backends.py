@@ -4,26 +4,26 @@ one table, one entry per kind, each building an arm (not yet opened) from the bu
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from typing import Any
 
 from katanad.arm.canopen_arm import CanopenArm
 from katanad.arm.interface import Arm
 from katanad.drivers.katana.config import ArmSettings, BusConfig
+from katanad.plan import BusPlan
 
 #: Builds the arm of a bus section with the given driver settings.
-ArmBackend = Callable[[Mapping[str, Any], ArmSettings], Arm]
+ArmBackend = Callable[[BusPlan, ArmSettings], Arm]
 
 
-def bus_config(bus: Mapping[str, Any]) -> BusConfig:
+def bus_config(bus: BusPlan) -> BusConfig:
     """The python-can bus of a bus section: its interface and channel, with the socketcand
     server's address where that is the interface."""
     options = {}
-    if bus["interface"] == "socketcand":
-        options = {"host": bus["host"] or "127.0.0.1", "port": bus["port"]}
-    return BusConfig(bus["interface"], bus["channel"], bus["bitrate"], options)
+    if bus.interface == "socketcand":
+        options = {"host": bus.host or "127.0.0.1", "port": bus.port}
+    return BusConfig(bus.interface, bus.channel, bus.bitrate, options)
 
 
-def _canopen(bus: Mapping[str, Any], settings: ArmSettings) -> Arm:
+def _canopen(bus: BusPlan, settings: ArmSettings) -> Arm:
     return CanopenArm(bus_config(bus), settings)
 
 
@@ -35,7 +35,7 @@ BACKENDS: Mapping[str, ArmBackend] = {
 }
 
 
-def arm_for(bus: Mapping[str, Any], settings: ArmSettings) -> Arm:
+def arm_for(bus: BusPlan, settings: ArmSettings) -> Arm:
     """The arm a (validated) bus section names, not yet opened (``with arm_for(...) as arm``
     opens it)."""
-    return BACKENDS[bus["kind"]](bus, settings)
+    return BACKENDS[bus.kind](bus, settings)

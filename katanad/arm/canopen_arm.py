@@ -112,10 +112,11 @@ class CanopenArm:
         q_deg: FloatArray,
         velocity_deg_s: float | None = None,
         timeout_s: float | None = None,
+        acceleration_deg_s2: float | None = None,
     ) -> JointState:
         # Refused in the caller's terms first; the driver checks the counts again.
         targets = model_to_counts(self.check_limits(q_deg))
-        return _state(self.driver.move_to(targets, velocity_deg_s, timeout_s))
+        return _state(self.driver.move_to(targets, velocity_deg_s, timeout_s, acceleration_deg_s2))
 
     def stop(self) -> None:
         self.driver.stop()

@@ -88,9 +88,11 @@ class Arm(Protocol):
         q_deg: FloatArray,
         velocity_deg_s: float | None = None,
         timeout_s: float | None = None,
+        acceleration_deg_s2: float | None = None,
     ) -> JointState:
         """Move all five joints to ``q_deg`` (model angles, inside the joint limits): start
-        together, arrive together. Any fault on the way leaves the arm holding, then raises."""
+        together, arrive together, with the profile given (the arm's settings where not). Any
+        fault on the way leaves the arm holding, then raises."""
 
     def stop(self) -> None:
         """Quick-stop every joint; the next move goes on from there."""

@@ -14,7 +14,7 @@ import contextlib
 import threading
 import uuid
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -58,23 +58,23 @@ class Emulators:
 
 
 def base_transform(plan: Plan) -> BaseTransform:
-    t = plan["tracker"]
-    rotation, _ = rotation_vector_matrix(np.array(t["base_rotation_deg"]))
-    return BaseTransform(np.array(t["base_translation_mm"]), rotation)
+    t = plan.tracker
+    rotation, _ = rotation_vector_matrix(np.array(t.base_rotation_deg))
+    return BaseTransform(np.array(t.base_translation_mm), rotation)
 
 
 def marker_geometry(plan: Plan) -> MarkerGeometry:
-    markers = plan["tracker"]["markers_mm"]
+    markers = plan.tracker.markers_mm
     return DEFAULT_GEOMETRY if markers is None else MarkerGeometry(np.array(markers))
 
 
 def arm_settings(plan: Plan) -> ArmSettings:
-    m, b = plan["motion"], plan["bus"]
+    m, b = plan.motion, plan.bus
     return ArmSettings(
-        heartbeat_ms=b["heartbeat_ms"],
-        velocity_deg_s=float(min(m["velocity_deg_s"])),
-        acceleration_deg_s2=float(min(m["acceleration_deg_s2"])),
-        move_timeout_s=m["move_timeout_s"],
+        heartbeat_ms=b.heartbeat_ms,
+        velocity_deg_s=float(min(m.velocity_deg_s)),
+        acceleration_deg_s2=float(min(m.acceleration_deg_s2)),
+        move_timeout_s=m.move_timeout_s,
     )
 
 
@@ -85,8 +85,8 @@ def settle(arm: Arm, plan: Plan, stop: threading.Event | None = None) -> JointSt
     """Wait ``motion.settle_s``, then until two consecutive encoder reads agree within
     ``motion.settle_counts``: what is recorded is where the arm actually stands. A ``stop`` set
     meanwhile ends the wait at once (StopRequested)."""
-    pause(stop, plan["motion"]["settle_s"])
-    tolerance = plan["motion"]["settle_counts"]
+    pause(stop, plan.motion.settle_s)
+    tolerance = plan.motion.settle_counts
     state = arm.read_positions()
     for _ in range(_SETTLE_READS):
         if stop is not None and stop.is_set():
@@ -99,12 +99,10 @@ def settle(arm: Arm, plan: Plan, stop: threading.Event | None = None) -> JointSt
 
 
 def _tracker_client(plan: Plan, host: str, port: int) -> FrameSource:
-    t = plan["tracker"]
-    if t["protocol"] == "jsonl":
-        return MarkerStreamClient(
-            host, port, geometry=marker_geometry(plan), timeout_s=t["timeout_s"]
-        )
-    return NdiClient(host, port, timeout_s=t["timeout_s"])
+    t = plan.tracker
+    if t.protocol == "jsonl":
+        return MarkerStreamClient(host, port, geometry=marker_geometry(plan), timeout_s=t.timeout_s)
+    return NdiClient(host, port, timeout_s=t.timeout_s)
 
 
 @contextlib.contextmanager
@@ -121,16 +119,16 @@ def start_emulators(plan: Plan) -> Iterator[Emulators]:
     from katanad.emulation.physics import TruthPhysics
     from katanad.emulation.truth import emulator_truth
 
-    bus = plan["bus"]
+    bus = plan.bus
     channel = f"katanad-{uuid.uuid4().hex[:8]}"
-    physics = TruthPhysics(emulator_truth(bus["truth"]))
+    physics = TruthPhysics(emulator_truth(bus.truth))
     config = TrackerEmulatorConfig(
-        rate_hz=frame_rate_for(bus["speed"]),
+        rate_hz=frame_rate_for(bus.speed),
         geometry=marker_geometry(plan),
         base=base_transform(plan),
     )
     with (
-        ArmEmulator(channel, physics, speed=bus["speed"]) as arm,
+        ArmEmulator(channel, physics, speed=bus.speed) as arm,
         TrackerEmulator(arm, config) as tracker,
     ):
         yield Emulators(arm, tracker, channel)
@@ -143,14 +141,14 @@ def connect(plan: Plan, emulators: Emulators | None = None) -> Iterator[Hardware
     A ``bus.kind: emulator`` plan connects to ``emulators`` if given (they outlive the block),
     else to emulators of its own."""
     with contextlib.ExitStack() as stack:
-        bus, tracker = plan["bus"], plan["tracker"]
-        if bus["kind"] == "emulator":
+        bus, tracker = plan.bus, plan.tracker
+        if bus.kind == "emulator":
             if emulators is None:
                 emulators = stack.enter_context(start_emulators(plan))
-            bus = {**bus, "interface": "virtual", "channel": emulators.channel}
+            bus = replace(bus, interface="virtual", channel=emulators.channel)
             host, port = "127.0.0.1", emulators.tracker.port
         else:
-            host, port = tracker["host"], tracker["port"]
+            host, port = tracker.host, tracker.port
         arm = stack.enter_context(arm_for(bus, arm_settings(plan)))
         arm.enable()  # the campaign moves the arm; opening it alone enables nothing
         client = _tracker_client(plan, host, port)

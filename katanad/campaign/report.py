@@ -54,7 +54,7 @@ def write_report(
         "",
         f"Robot `{plan.robot}`, {outcome.poses_measured} of {outcome.poses_planned} poses measured"
         + (f", skipped: {outcome.skipped}" if outcome.skipped else "")
-        + f". Write-back: {plan['write_back']['mode']}, {_write_back_text(outcome)}.",
+        + f". Write-back: {plan.write_back.mode}, {_write_back_text(outcome)}.",
         "",
         "```",
         calibration_report([result]),

@@ -266,7 +266,12 @@ class Campaign:
         """Move, settle, sample; retried per plan. None: this pose could not be measured."""
         for _attempt in range(self.plan.sampling.retries + 1):
             try:
-                hw.arm.move_to(q, self.motion.velocity_deg_s, self.motion.move_timeout_s)
+                hw.arm.move_to(
+                    q,
+                    self.motion.velocity_deg_s,
+                    self.motion.move_timeout_s,
+                    self.motion.acceleration_deg_s2,
+                )
             except FollowingError as exc:
                 if self.plan.motion.on_collision != "skip-pose":
                     raise

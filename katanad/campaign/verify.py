@@ -15,15 +15,15 @@ from katanad.campaign.stop import StopRequested
 from katanad.drivers.tracker import (
     InsufficientFramesError,
     PoseSample,
-    SamplingCriteria,
+    TrackerError,
     sample_pose,
 )
 from katanad.errors import FaultError
 from katanad.kinematics.inverse import inverse_kinematics
 from katanad.kinematics.model import FloatArray
 from katanad.payloads import verification_pose
-from katanad.plan import Plan
-from katanad.poses.iso9283 import WorkspaceLimits, cube_poses, largest_cube
+from katanad.plan import Plan, SamplingPlan
+from katanad.poses.iso9283 import cube_poses, largest_cube
 from katanad.poses.sequence import sequence_poses
 from katanad.recording.writer import CampaignRecorder
 
@@ -69,27 +69,33 @@ class Verification:
         }
 
 
-def _measure(
-    hw: Hardware, criteria: SamplingCriteria, retries: int, stop: threading.Event | None
-) -> PoseSample:
-    """The tool where the arm stands, re-sampled like an acquisition pose when too few frames
-    were good; a target that cannot be measured at all ends the verification as a fault."""
+def _measure(hw: Hardware, sampling: SamplingPlan, stop: threading.Event | None) -> PoseSample:
+    """The tool where the arm stands, re-sampled as an acquisition pose is (the same criteria,
+    retries and spread limit: ``SamplingPlan``); a target that cannot be measured in the end
+    stops the verification as a fault."""
+    criteria = sampling.criteria()
     cancelled = None if stop is None else stop.is_set
-    for _ in range(retries):
+    failure = ""
+    for _ in range(sampling.retries + 1):
         try:
-            return sample_pose(hw.tracker, hw.base, criteria, cancelled)
-        except InsufficientFramesError:
+            sample = sample_pose(hw.tracker, hw.base, criteria, cancelled)
+        except (InsufficientFramesError, TrackerError) as exc:
             if stop is not None and stop.is_set():
                 raise StopRequested from None
-    return sample_pose(hw.tracker, hw.base, criteria, cancelled)  # the last reports its failure
+            failure = str(exc)
+            continue
+        if float(sample.std.max()) <= sampling.max_std_mm:
+            return sample
+        failure = f"spread {sample.std.max():.3f} mm over the limit {sampling.max_std_mm:g} mm"
+    raise FaultError(
+        f"verification: a target could not be measured in {sampling.retries + 1} attempts: "
+        f"{failure}"
+    )
 
 
 def verification_targets(count: int, seed: int, plan: Plan) -> Targets:
     """Fresh targets in the plan's cube, independent of the measurement poses (own seed)."""
-    p = plan["poses"]
-    limits = WorkspaceLimits(
-        floor_clearance_mm=p["floor_clearance_mm"], joint_margin_deg=p["joint_margin_deg"]
-    )
+    limits = plan.poses.workspace()
     poses = cube_poses(count, seed, limits, largest_cube(limits))
     return Targets(poses.targets_mm, poses.q_deg[:, 1:4].sum(axis=1), poses.q_deg[:, 4])
 
@@ -107,7 +113,7 @@ def verify(
     Only targets every model can reach inside the joint limits are used, so the comparison is
     on the same points.
     """
-    margin = plan["poses"]["joint_margin_deg"]
+    margin = plan.poses.joint_margin_deg
     solved = {
         name: inverse_kinematics(
             targets.position_mm, targets.pitch_deg, targets.roll_deg, params, margin_deg=margin
@@ -120,10 +126,6 @@ def verify(
     first = next(iter(solved.values())).q[reachable]
     order = sequence_poses(first, plan.motion.profile(), min_change_deg=0.0).order
     indices = np.flatnonzero(reachable)[order]
-    criteria = SamplingCriteria(
-        frames=plan["sampling"]["frames"],
-        min_good_fraction=plan["sampling"]["min_frames"] / plan["sampling"]["frames"],
-    )
     motion = arm_settings(plan)  # the plan's, whoever connected the arm (the service)
     errors: dict[str, FloatArray] = {}
     for name, result in solved.items():
@@ -131,9 +133,14 @@ def verify(
         for i in indices:
             if stop is not None and stop.is_set():
                 raise StopRequested
-            hw.arm.move_to(result.q[i], motion.velocity_deg_s, motion.move_timeout_s)
+            hw.arm.move_to(
+                result.q[i],
+                motion.velocity_deg_s,
+                motion.move_timeout_s,
+                motion.acceleration_deg_s2,
+            )
             state = settle(hw.arm, plan, stop)
-            sample = _measure(hw, criteria, plan["sampling"]["retries"], stop)
+            sample = _measure(hw, plan.sampling, stop)
             if stop is not None and stop.is_set():
                 raise StopRequested
             e = float(np.linalg.norm(sample.position - targets.position_mm[i]))

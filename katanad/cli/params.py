@@ -60,7 +60,7 @@ def restore_command(backup: Path, plan: Path) -> str:
 
 def run(args: argparse.Namespace) -> int:
     plan = load_plan(args.plan)
-    if plan["bus"]["kind"] != "can":
+    if plan.bus.kind != "can":
         raise InputError(
             f"{args.plan}: bus.kind: expected can (an in-process emulator keeps nothing); "
             "run `katanad emulate` and point the plan at it over socketcand"
@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _read(args: argparse.Namespace, plan: Plan) -> int:
-    with RobotLock(plan.robot, plan["bus"]), arm_for(plan["bus"], arm_settings(plan)) as arm:
+    with RobotLock(plan.robot, plan.bus), arm_for(plan.bus, arm_settings(plan)) as arm:
         model = arm.model  # read as the connection opened
     _print_model(model)
     mixed = model.mixed()
@@ -97,8 +97,8 @@ def _write(args: argparse.Namespace, plan: Plan) -> int:
     received: list[int] = []
     with (
         _signals_recorded(received),
-        RobotLock(plan.robot, plan["bus"]),
-        arm_for(plan["bus"], arm_settings(plan)) as arm,
+        RobotLock(plan.robot, plan.bus),
+        arm_for(plan.bus, arm_settings(plan)) as arm,
     ):
         # Nothing goes to stdout before the write: a reader gone early (`| head`) must not end
         # the command before it wrote, with exit 0.

@@ -14,21 +14,22 @@ from typing import Any
 
 from katanad import plan as plans
 from katanad.interchange.yaml_input import read_yaml
-from katanad.plan import (
-    BusPlan,
+from katanad.plan import BusPlan, Plan, TrackerPlan
+from katanad.settings import (
     Key,
-    Plan,
     Section,
-    TrackerPlan,
     boolean,
+    check_sections,
     choice,
     endpoints,
     keys_of,
     number,
     optional_text,
+    reference_table,
     robot_id,
     setting,
     text,
+    typed_sections,
 )
 from katanad.telemetry import zenoh_config
 
@@ -139,8 +140,8 @@ SCHEMA: dict[str, list[Key]] = {"": keys_of(ServiceConfig)} | {
 
 def validate(doc: Any, where: str = "service config") -> ServiceConfig:
     """Check a loaded YAML document against ``SCHEMA``; every key gets a value."""
-    checked = plans.check_sections(SCHEMA, doc, where)
-    config = ServiceConfig(robot=checked[""]["robot"], **plans.typed_sections(checked, SECTIONS))
+    checked = check_sections(SCHEMA, doc, where)
+    config = ServiceConfig(robot=checked[""]["robot"], **typed_sections(checked, SECTIONS))
     plans.check_bus(config.bus, where)
     return config
 
@@ -163,4 +164,4 @@ def load_config(path: Path) -> ServiceConfig:
 
 def reference() -> str:
     """Markdown reference of every key with its default (``docs/LAB.md``)."""
-    return plans.reference_table(SCHEMA)
+    return reference_table(SCHEMA)
