@@ -182,7 +182,9 @@ def test_campaign_over_the_cli_to_completion(
     phases = [
         p["phase"] for k, p in seen if k.endswith("/progress") and p["campaign_id"] == campaign_id
     ]
-    assert phases[0] == "acquiring" and phases[-1] == "done"
+    # Planning progress comes first when the poses take over a second to plan (a loaded machine).
+    measured = [phase for phase in phases if not phase.startswith("planning: ")]
+    assert measured[0] == "acquiring" and measured[-1] == "done"
     assert {"calibrating", "verifying"} <= set(phases)
     for key, payload in seen:
         if key.endswith("/campaign/progress"):

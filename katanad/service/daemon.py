@@ -7,7 +7,7 @@ thread** with the service's hardware and telemetry; while it runs the periodic p
 paused, so the bus never sees the publisher's SYNC reads between the campaign's moves (the
 campaign publishes ``state/joints`` after each pose itself).
 
-Keys (DESIGN.md section 9): ``katana/<robot>/state/joints``, ``.../tracker/pose``,
+Keys (docs/ARCHITECTURE.md §9, docs/LAB.md): ``katana/<robot>/state/joints``, ``.../tracker/pose``,
 ``.../campaign/{progress,events}``, ``.../calibration/result``; queryable ``.../status``;
 liveliness token ``.../alive``; with ``control.enabled``: queryables ``.../control/start`` (payload:
 plan YAML) and ``.../control/abort`` (payload ``{"campaign_id": "<id>" | "all"}``), answered as
