@@ -10,6 +10,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
+from ..checksums import crc16
 from .errors import (
     CrcError,
     NdiReplyError,
@@ -46,28 +47,6 @@ _HANDLE_HEAD = struct.Struct("<BB")
 _TRANSFORM = struct.Struct("<8f")  # q0 qx qy qz tx ty tz rms
 _PORT_FRAME = struct.Struct("<II")  # port status, frame number
 _U16 = struct.Struct("<H")
-
-
-def _crc_table() -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte
-        for _ in range(8):
-            crc = (crc >> 1) ^ 0xA001 if crc & 1 else crc >> 1
-        table.append(crc)
-    return tuple(table)
-
-
-_CRC_TABLE = _crc_table()
-
-
-def crc16(data: bytes) -> int:
-    """CRC-16 of the NDI API: polynomial 0x8005 reflected (0xA001), initial value 0; one table
-    look-up per byte (every frame is checked twice, so this is on the per-pose path)."""
-    crc = 0
-    for byte in data:
-        crc = (crc >> 8) ^ _CRC_TABLE[(crc ^ byte) & 0xFF]
-    return crc
 
 
 # --- ASCII commands and replies ------------------------------------------------------------------

@@ -1,0 +1,1 @@
+"""The Katana 4xx controller's own protocol, the Katana Native Interface (KNI)."""

@@ -1,0 +1,40 @@
+"""Typed faults of a KNI link, so a caller can tell a dead link from a garbled reply from a
+command the controller refused (which names the motor)."""
+
+from __future__ import annotations
+
+from ..errors import DeviceError, DriverInputError
+
+
+class KniError(DeviceError):
+    """Any fault on the link to a Katana controller."""
+
+
+class KniProtocolError(KniError):
+    """Bytes that are not a frame of the protocol (wrong header, size or command)."""
+
+
+class KniCrcError(KniProtocolError):
+    """A frame whose CRC does not match its data: the data is never used."""
+
+
+class KniShortFrameError(KniProtocolError):
+    """Fewer bytes than the command's fixed size: the reply was cut (KNI re-sends the request)."""
+
+
+class KniCommandError(DriverInputError):
+    """A command this side refuses to send: unknown letter, or a payload of the wrong size."""
+
+
+class ControllerError(KniError):
+    """The controller answered with its error flag; its error message says which command, which
+    code, which motor (0: none) and why."""
+
+    def __init__(self, command: int, code: int, axis: int, text: str) -> None:
+        self.command = command
+        self.code = code
+        self.axis = axis
+        self.text = text
+        where = f"motor {axis}: " if axis else ""
+        letter = chr(command) if 32 < command < 127 else f"0x{command:02X}"
+        super().__init__(f"{where}controller refused {letter!r}: {text} (code {code})")
