@@ -36,8 +36,17 @@ def test_campaign_telemetry_samples_carry_the_sessions_timestamp() -> None:
                     except queue.Empty:
                         continue
                 assert sample is not None, "no sample arrived over loopback"
-                telemetry.publish("campaign/progress", {"phase": "acquiring", "done": 99})
-                later = received.get(timeout=5)
+                # A second one, later. Progress is published best-effort (congestion control
+                # drops under load), so a put may be lost: put again until one arrives.
+                later = None
+                for i in range(50):
+                    telemetry.publish("campaign/progress", {"phase": "acquiring", "done": 100 + i})
+                    try:
+                        later = received.get(timeout=0.1)
+                        break
+                    except queue.Empty:
+                        continue
+                assert later is not None, "no second sample arrived over loopback"
                 after = datetime.now(UTC)
             finally:
                 telemetry.close()
