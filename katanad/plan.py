@@ -16,7 +16,7 @@ from typing import Any, get_args
 import numpy as np
 
 from katanad.calibration.identify import Method
-from katanad.drivers.tracker.sampling import SamplingCriteria
+from katanad.drivers.tracker.sampling import PoseSample, SamplingCriteria
 from katanad.errors import InputError
 from katanad.interchange.yaml_input import read_yaml
 from katanad.poses.iso9283 import WorkspaceLimits
@@ -195,6 +195,14 @@ class SamplingPlan(Section):
             outlier_sigmas=self.outlier_sigma,
             timeout_s=max(2.0, 0.2 * self.frames),  # a 20 Hz stream delivers them in 5 % of it
         )
+
+    def too_spread(self, sample: PoseSample) -> str | None:
+        """Why a pose's sample is not kept (the pose is sampled again), or None: its spread is
+        over ``max_std_mm``. Acquisition and verification keep the same samples."""
+        spread = float(sample.std.max())
+        if spread <= self.max_std_mm:
+            return None
+        return f"pose spread {spread:.3f} mm over the limit {self.max_std_mm:g} mm"
 
 
 @dataclass(frozen=True)

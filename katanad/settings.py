@@ -208,10 +208,6 @@ def endpoints() -> tuple[Checker, str]:
 MAX_LENGTH_MM = 1000.0
 
 
-def key(name: str, spec: tuple[Checker, str], default: Any, doc: str) -> Key:
-    return Key(name, spec[0], default, doc, spec[1])
-
-
 def _frozen(value: Any) -> Any:
     """Lists (of lists) as tuples: a plan's values cannot change under the code reading them."""
     if isinstance(value, list | tuple):

@@ -12,12 +12,13 @@ import canopen
 import numpy as np
 import pytest
 
-from katanad.arm.coding import COUNTS_PER_MODEL_DEG, counts_to_model
+from katanad.arm.coding import counts_to_model
 from katanad.drivers.arrays import FloatArray, IntArray
 from katanad.drivers.emulator.arm import ArmEmulator
 from katanad.drivers.emulator.pose_source import ToolPose
 from katanad.drivers.errors import DriverInputError
 from katanad.drivers.katana import cia402 as co
+from katanad.drivers.katana.encoding import COUNTS_PER_DEG
 from katanad.emulation.physics import TruthPhysics
 from katanad.emulation.truth import emulator_truth, load_truth
 from katanad.errors import InputError
@@ -32,7 +33,7 @@ pytest_plugins = ("bus_fixtures",)
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "emulator"
 TARGET = np.array([35.0, 60.0, -45.0, 20.0, -90.0])
-COUNT_DEG = 1.0 / np.abs(COUNTS_PER_MODEL_DEG)  # one encoder count, per joint, in degrees
+COUNT_DEG = 1.0 / np.abs(COUNTS_PER_DEG)  # one encoder count, per joint, in degrees
 
 
 def test_shipped_truth_files() -> None:

@@ -85,13 +85,12 @@ def test_importing_the_emulators_loads_no_application_code() -> None:
 
 
 def test_no_module_does_so_much_that_it_runs_past_500_lines() -> None:
-    """One job per module (issue 11): a module past 500 lines is doing several."""
-    long = {
-        str(path.relative_to(ROOT)): n
+    """One job per module (issue 11): a module past 500 lines is doing several. (``rglob`` does
+    not follow the symlinks katanad/drivers and katanad/protocols: each file is seen once.)"""
+    lines = {
+        str(path.relative_to(ROOT)): len(path.read_text(encoding="utf-8").splitlines())
         for folder in ("katanad", *LOWER_LAYERS)
         for path in (ROOT / folder).rglob("*.py")
-        if not path.is_relative_to(ROOT / "katanad" / "drivers")  # the symlinks to the layers
-        and not path.is_relative_to(ROOT / "katanad" / "protocols")
-        and (n := len(path.read_text(encoding="utf-8").splitlines())) > 500
     }
-    assert long == {}
+    assert "drivers/katana/arm.py" in lines and "katanad/service/daemon.py" in lines
+    assert {path: n for path, n in lines.items() if n > 500} == {}

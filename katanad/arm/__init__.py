@@ -2,7 +2,4 @@
 
 from katanad.arm.interface import Arm, JointState, StoredModel
 
-#: The name the campaign runner and the service annotate the arm with (the interface).
-KatanaArm = Arm
-
-__all__ = ["Arm", "JointState", "KatanaArm", "StoredModel"]
+__all__ = ["Arm", "JointState", "StoredModel"]

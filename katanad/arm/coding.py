@@ -19,7 +19,6 @@ from katanad.drivers.katana.cia402 import ALL_NODES
 from katanad.drivers.katana.encoding import (
     ANGLE_OFFSET_DEG,
     ANGLE_RANGE_DEG,
-    COUNTS_PER_DEG,
     as_real32,
     check_real32,
     kni_angle,
@@ -31,8 +30,6 @@ from katanad.kinematics.model import JOINT_LIMITS, LINKS, N_PARAMETERS, FloatArr
 MODEL_SHIFT_DEG: FloatArray = JOINT_LIMITS[:, 0] - np.minimum(
     ANGLE_OFFSET_DEG, ANGLE_OFFSET_DEG + ANGLE_RANGE_DEG
 )
-#: Signed counts per model degree (the shift does not change the scale).
-COUNTS_PER_MODEL_DEG: FloatArray = COUNTS_PER_DEG
 
 
 def counts_to_model(counts: NDArray[np.generic] | Sequence[float]) -> FloatArray:

@@ -32,7 +32,7 @@ import numpy as np
 import yaml
 
 from katanad import __version__, payloads
-from katanad.arm import JointState, KatanaArm
+from katanad.arm import Arm, JointState
 from katanad.calibration.identify import CalibrationResult, Options, identify
 from katanad.campaign.directory import prepare_directory, segment_path
 from katanad.campaign.hardware import Hardware, arm_settings, connect, settle
@@ -109,7 +109,7 @@ class Campaign:
         self._started = time.monotonic()
         self._last_error: str | None = None
         self._resumed_at = 0  # poses already measured by earlier runs of this campaign
-        self._arm: KatanaArm | None = None  # while connected: a stop request halts it at once
+        self._arm: Arm | None = None  # while connected: a stop request halts it at once
         self._earlier = Recording([])  # what earlier runs of this campaign recorded
 
     def request_stop(self) -> None:
@@ -221,7 +221,7 @@ class Campaign:
             self._progress(phase, outcome.poses_measured, len(poses.q_deg))
         return outcome
 
-    def _stopped(self, arm: KatanaArm, rec: CampaignRecorder, outcome: Outcome) -> None:
+    def _stopped(self, arm: Arm, rec: CampaignRecorder, outcome: Outcome) -> None:
         """A stop request ended the run: make sure the arm holds (a stop that came while no move
         ran found nothing to quick-stop), and say the campaign can be resumed."""
         self._hold(arm)
@@ -293,8 +293,9 @@ class Campaign:
             except (InsufficientFramesError, TrackerError) as exc:
                 self._last_error = str(exc)
                 continue
-            if float(sample.std.max()) > self.plan.sampling.max_std_mm:
-                self._last_error = f"pose spread {sample.std.max():.3f} mm over the limit"
+            spread = self.plan.sampling.too_spread(sample)
+            if spread is not None:
+                self._last_error = spread
                 continue
             joints = payloads.joint_state(state)
             rec.write("/katana/joints", joints)
@@ -413,7 +414,7 @@ class Campaign:
         segments = sorted(self.directory.glob("campaign-*.mcap"))
         return read_recording(*segments) if segments else Recording([])
 
-    def _read_model(self, arm: KatanaArm, rec: CampaignRecorder) -> FloatArray:
+    def _read_model(self, arm: Arm, rec: CampaignRecorder) -> FloatArray:
         stored = arm.read_model()
         rec.write("/arm/parameters", payloads.arm_parameters("read", stored.params, stored))
         mixed = stored.mixed()
@@ -435,7 +436,7 @@ class Campaign:
         )
         return stored.params
 
-    def _hold(self, arm: KatanaArm) -> None:
+    def _hold(self, arm: Arm) -> None:
         """Quick-stop again, in case the fault came from outside the driver's moves."""
         try:
             arm.stop()

@@ -84,9 +84,10 @@ def _measure(hw: Hardware, sampling: SamplingPlan, stop: threading.Event | None)
                 raise StopRequested from None
             failure = str(exc)
             continue
-        if float(sample.std.max()) <= sampling.max_std_mm:
+        spread = sampling.too_spread(sample)
+        if spread is None:
             return sample
-        failure = f"spread {sample.std.max():.3f} mm over the limit {sampling.max_std_mm:g} mm"
+        failure = spread
     raise FaultError(
         f"verification: a target could not be measured in {sampling.retries + 1} attempts: "
         f"{failure}"

@@ -94,22 +94,26 @@ def _load(path: Path, required: tuple[str, ...]) -> _Columns:
     )
 
 
+def _cell_number(table: _Columns, name: str, number: int, cell: str) -> float:
+    try:
+        return float(cell)
+    except ValueError:
+        raise InputError(
+            f"{table.path}: row {number}, column {name}: expected a number, "
+            f"got {clip(cell.strip())!r}"
+        ) from None
+
+
 def _column_numbers(table: _Columns, name: str) -> FloatArray:
     """A column as finite numbers; the first bad cell is named by row and column. numpy converts
     the column at once (whitespace around a number is fine), so a 400k-row file reads in seconds."""
     cells = table.cells[name]
     try:
         values: FloatArray = np.array(cells, dtype=float)
-    except ValueError:  # some cell is not a number: find the first, cell by cell
-        for number, cell in zip(table.row_numbers, cells, strict=True):
-            try:
-                float(cell)
-            except ValueError:
-                raise InputError(
-                    f"{table.path}: row {number}, column {name}: expected a number, "
-                    f"got {clip(cell.strip())!r}"
-                ) from None
-        raise  # numpy refused what float() takes: cannot happen for text cells
+    except ValueError:  # some cell is not a number: convert cell by cell to name the first
+        values = np.array(
+            [_cell_number(table, name, n, c) for n, c in zip(table.row_numbers, cells, strict=True)]
+        )
     bad = ~np.isfinite(values)
     if bad.any():
         r = int(np.argmax(bad))

@@ -14,7 +14,7 @@ from typing import Any
 
 from katanad import plan as plans
 from katanad.interchange.yaml_input import read_yaml
-from katanad.plan import BusPlan, Plan, TrackerPlan
+from katanad.plan import BusPlan, Plan, TrackerPlan, ZenohPlan
 from katanad.settings import (
     Key,
     Section,
@@ -122,14 +122,8 @@ class ServiceConfig:
 
     def hardware_plan(self) -> Plan:
         """The config's robot, bus and tracker as a plan, which is what ``connect`` takes."""
-        return plans.validate(
-            {
-                "robot": self.robot,
-                "bus": self.bus.document(),
-                "tracker": self.tracker.document(),
-                "zenoh": {"enabled": False},
-            },
-            "service config",
+        return Plan(
+            robot=self.robot, bus=self.bus, tracker=self.tracker, zenoh=ZenohPlan(enabled=False)
         )
 
 

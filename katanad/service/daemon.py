@@ -31,7 +31,7 @@ import numpy as np
 import zenoh
 
 from katanad import payloads
-from katanad.arm import JointState, KatanaArm, StoredModel
+from katanad.arm import Arm, JointState, StoredModel
 from katanad.campaign.directory import campaign_directory, prepare_directory
 from katanad.campaign.hardware import Hardware, connect
 from katanad.campaign.lock import RobotLock
@@ -207,7 +207,7 @@ class Service:
 
     # -- periodic publishers -----------------------------------------------------------------
 
-    def _publish_joints(self, arm: KatanaArm) -> None:
+    def _publish_joints(self, arm: Arm) -> None:
         assert self._telemetry is not None
         self._state = arm.read_positions()
         self._telemetry.publish("state/joints", payloads.joint_state(self._state))
@@ -319,7 +319,7 @@ class Service:
         )
         self.notifier.status(f"idle; campaign {running.campaign_id}: {last['status']}")
 
-    def _quick_stop(self, arm: KatanaArm, latch: bool = False) -> None:
+    def _quick_stop(self, arm: Arm, latch: bool = False) -> None:
         try:
             arm.halt() if latch else arm.stop()
         except (BusError, OSError, RuntimeError) as exc:
