@@ -223,9 +223,15 @@ def _thawed(value: Any) -> Any:
 
 
 def setting(spec: tuple[Checker, str], default: Any, doc: str) -> Any:
-    """A field of a plan section: its default, how a given value is checked, what it means."""
+    """A field of a plan section: its default, how a given value is checked, what it means.
+
+    The field's default is the checked value (``30.0`` for five joints is ``(30.0,) * 5``), so a
+    section built in code has the same values as one read from a file; ``default`` as written
+    stays for the key reference."""
+    check = spec[0]
     return field(
-        default=_frozen(default), metadata={"check": spec[0], "expected": spec[1], "doc": doc}
+        default=None if default is None else _frozen(check(default)),
+        metadata={"check": check, "expected": spec[1], "doc": doc, "default": default},
     )
 
 
@@ -235,7 +241,7 @@ def keys_of(section: type[Any]) -> list[Key]:
         Key(
             f.name,
             f.metadata["check"],
-            _thawed(f.default),
+            f.metadata["default"],
             f.metadata["doc"],
             f.metadata["expected"],
         )

@@ -176,3 +176,10 @@ def test_progress_is_quiet_for_quick_work_then_once_a_second() -> None:
         now[0] = t
         line(message)
     assert shown == ["c", "e"]
+
+
+def test_a_plan_built_in_code_has_the_values_a_plan_file_gets() -> None:
+    from katanad.plan import Plan
+
+    assert Plan() == validate({})  # defaults checked and normalised, e.g. one velocity per joint
+    assert Plan().motion.velocity_deg_s == (30.0,) * 5
