@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation
 from katanad import __version__
 from katanad.arm import JointState, StoredModel
 from katanad.drivers.tracker import PoseSample, TrackerFrame
-from katanad.kinematics.model import FloatArray, parameters_to_mapping
+from katanad.kinematics.model import FloatArray, effects_to_mapping, parameters_to_mapping
 
 #: What a JSON payload is to its builders and senders.
 Payload = dict[str, Any]
@@ -151,12 +151,13 @@ def iso9283_attained(
     }
 
 
-def arm_parameters(action: str, params: FloatArray, stored: StoredModel) -> Payload:
-    """``katanad.ArmParameters``: ``params`` read from or written to the arm, with the stamp and
+def arm_parameters(action: str, stored: StoredModel) -> Payload:
+    """``katanad.ArmParameters``: the model read from or written to the arm, with the stamp and
     calibration id ``stored`` holds."""
     return {
         "action": action,
-        "parameters": parameters_to_mapping(params),
+        "parameters": parameters_to_mapping(stored.params),
+        "joint_effects": effects_to_mapping(stored.effects),
         "stamp": int(max(stored.stamps.values())),
         "calibration_id": int(next(iter(stored.calibration_ids.values()))),
     }

@@ -17,7 +17,7 @@ from typing import Any
 
 from katanad.arm.coding import link_records
 from katanad.drivers.katana import cia402 as od
-from katanad.drivers.katana.cia402 import ALL_NODES
+from katanad.drivers.katana.cia402 import ALL_NODES, JOINT_NODES
 from katanad.kinematics.model import NOMINAL
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,23 +40,31 @@ class EmulatorProcess:
             "tracker": {"protocol": "ndi", "host": "127.0.0.1", "port": self.tracker_port},
         }  # fmt: skip
 
-    def stored(self) -> dict[int, tuple[tuple[float, ...], int, int]]:
-        """Per node, the stored (non-volatile) record, stamp and calibration id: what it powers
-        up with. A node never stored powers up with the factory model (nominal, stamp and id 0).
+    def stored(self) -> dict[int, tuple[tuple[float, ...], int, int, tuple[float, ...]]]:
+        """Per node, the stored (non-volatile) record, stamp, calibration id and joint effects
+        (joint nodes; () on the gripper): what it powers up with. A node never stored powers up
+        with the factory model (nominal, stamp and id 0, no effects); a memory stored before
+        0x2103 existed brings the effects up as zero.
         """
         memory_file = self.state / "katana-nvm.json"
         memory = json.loads(memory_file.read_text(encoding="utf-8")) if memory_file.exists() else {}
         factory = link_records(NOMINAL)
         out = {}
         for node in ALL_NODES:
-            v = memory.get(str(node))
+            v = memory.get(str(node), {})
+            effects = (
+                tuple(float(v.get(f"0x{od.JOINT_EFFECTS:04X}:{s}", 0.0)) for s in (1, 2))
+                if node in JOINT_NODES
+                else ()
+            )
             out[node] = (
-                (factory[node], 0, 0)
-                if v is None
+                (factory[node], 0, 0, effects)
+                if not v
                 else (
                     tuple(float(v[f"0x{od.LINK_PARAMETERS:04X}:{s}"]) for s in range(1, 6)),
                     int(v[f"0x{od.CALIBRATION_STAMP:04X}:0"]),
                     int(v[f"0x{od.CALIBRATION_ID:04X}:0"]),
+                    effects,
                 )
             )
         return out

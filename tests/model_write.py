@@ -5,7 +5,7 @@ katanad claimed about it is true."""
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import NamedTuple
 
@@ -15,20 +15,37 @@ import yaml
 from tcp_cut import CutPoint
 
 from katanad.arm.canopen_arm import CanopenArm
-from katanad.arm.coding import as_stored, link_records
+from katanad.arm.coding import SOFT_LIMITS_COUNTS, as_stored, link_records
 from katanad.drivers.katana import cia402 as od
-from katanad.drivers.katana.cia402 import ALL_NODES
+from katanad.drivers.katana.arm import KatanaArm
+from katanad.drivers.katana.cia402 import ALL_NODES, JOINT_NODES
 from katanad.drivers.katana.config import ArmSettings, BusConfig
+from katanad.drivers.katana.encoding import as_real32
 from katanad.drivers.katana.errors import Holds
 from katanad.kinematics.model import N_PARAMETERS, NOMINAL, FloatArray
 from katanad.protocols.katana450 import eds_for_node
 
-#: One node's model: its five 0x2100 values, stamp and calibration id.
-NodeModel = tuple[tuple[float, ...], int, int]
+#: One node's model: its five 0x2100 values, stamp, calibration id and, on a joint node, its two
+#: 0x2103 joint effects (compliance, backlash; () on the gripper).
+NodeModel = tuple[tuple[float, ...], int, int, tuple[float, ...]]
+#: Joint node -> (compliance deg/N·m, backlash deg), as the driver takes and the nodes hold them.
+Effects = Mapping[int, tuple[float, float]]
 
 # Two sets that differ in every parameter, so every node's record changes whichever is written.
 SET_A = as_stored(NOMINAL + np.linspace(0.01, 0.05, N_PARAMETERS))
 SET_B = as_stored(NOMINAL - np.linspace(0.02, 0.06, N_PARAMETERS))
+
+
+def effects_of(values: Sequence[float]) -> dict[int, tuple[float, float]]:
+    """Joint node -> (compliance, backlash) from 10 values (compliance 1-5, backlash 1-5), as
+    the nodes hold them (REAL32)."""
+    v = as_real32(values)
+    return {j: (float(v[j - 1]), float(v[4 + j])) for j in JOINT_NODES}
+
+
+# And two sets of joint effects that differ in every value (deg/N·m, deg).
+EFFECTS_A = effects_of([0.004, 0.011, 0.009, 0.007, 0.002, 0.05, 0.08, 0.06, 0.04, 0.03])
+EFFECTS_B = effects_of([0.003, 0.013, 0.008, 0.006, 0.001, 0.07, 0.09, 0.05, 0.02, 0.01])
 
 
 def socketcand_arm(port: int) -> CanopenArm:
@@ -37,6 +54,17 @@ def socketcand_arm(port: int) -> CanopenArm:
     options = {"host": "127.0.0.1", "port": port}
     return CanopenArm(
         BusConfig("socketcand", "can0", options=options), ArmSettings(heartbeat_ms=250)
+    )
+
+
+def socketcand_driver(port: int) -> KatanaArm:
+    """The motor-bus driver itself (records and joint effects, no model coding) on the
+    socketcand bus at 127.0.0.1:``port``, opened by ``with``; settings as ``socketcand_arm``."""
+    options = {"host": "127.0.0.1", "port": port}
+    return KatanaArm(
+        BusConfig("socketcand", "can0", options=options),
+        SOFT_LIMITS_COUNTS,
+        ArmSettings(heartbeat_ms=250),
     )
 
 
@@ -54,7 +82,7 @@ def socketcand_plan(path: Path, port: int, robot: str, **sections: dict[str, obj
 
 # python-can's socketcand client writes "< send 601 8 23 1 21 0 ff ff ff ff >".
 _SEND = re.compile(rb"< send ([0-9A-F]{3}) [0-9A-F]+((?: [0-9a-f]{1,2})*) >")
-_MODEL_OBJECTS = (od.LINK_PARAMETERS, od.CALIBRATION_STAMP, od.CALIBRATION_ID)
+_MODEL_OBJECTS = (od.LINK_PARAMETERS, od.CALIBRATION_STAMP, od.CALIBRATION_ID, od.JOINT_EFFECTS)
 
 
 class Request(NamedTuple):
@@ -78,7 +106,7 @@ def sdo_requests(data: bytes) -> list[Request]:
 
 
 def model_write_requests(data: bytes) -> list[Request]:
-    """The SDO requests from the first download into the model objects (0x2100-0x2102) on:
+    """The SDO requests from the first download into the model objects (0x2100-0x2103) on:
     the part of a model write that changes the arm (its reads of the old set come before)."""
     requests = sdo_requests(data)
     first = next(
@@ -121,15 +149,25 @@ def observe(port: int) -> dict[int, NodeModel]:
         for n, node in nodes.items():
             sdo = node.sdo
             record = tuple(float(sdo[od.LINK_PARAMETERS][s].raw) for s in range(1, 6))
-            out[n] = (record, int(sdo[od.CALIBRATION_STAMP].raw), int(sdo[od.CALIBRATION_ID].raw))
+            effects = (
+                tuple(float(sdo[od.JOINT_EFFECTS][s].raw) for s in (1, 2))
+                if n in JOINT_NODES
+                else ()
+            )
+            stamp, cal = int(sdo[od.CALIBRATION_STAMP].raw), int(sdo[od.CALIBRATION_ID].raw)
+            out[n] = (record, stamp, cal, effects)
         return out
     finally:
         network.disconnect()
 
 
-def targets(params: FloatArray, stamp: int, cal: int) -> dict[int, NodeModel]:
+def targets(
+    params: FloatArray, stamp: int, cal: int, effects: Effects | None = None
+) -> dict[int, NodeModel]:
+    """What every node holds after writing ``params`` with ``effects`` (None: none, all zero)."""
     records = link_records(np.asarray(params, dtype=float))
-    return {n: (records[n], stamp, cal) for n in ALL_NODES}
+    pairs: Effects = effects if effects is not None else dict.fromkeys(JOINT_NODES, (0.0, 0.0))
+    return {n: (records[n], stamp, cal, tuple(pairs.get(n, ()))) for n in ALL_NODES}
 
 
 def check_claim(

@@ -11,6 +11,7 @@ from canopen.objectdictionary import (
     UNSIGNED8,
     UNSIGNED16,
     UNSIGNED32,
+    ODRecord,
     ODVariable,
 )
 
@@ -45,6 +46,9 @@ DRIVE = {
     (co.PROFILE_DECELERATION, 0): (UNSIGNED32, "rw"),
     (co.QUICK_STOP_DECELERATION, 0): (UNSIGNED32, "rw"),
     (co.HOMING_METHOD, 0): (INTEGER8, "rw"),
+    (co.JOINT_EFFECTS, 0): (UNSIGNED8, "ro"),
+    (co.JOINT_EFFECTS, 1): (REAL32, "rw"),
+    (co.JOINT_EFFECTS, 2): (REAL32, "rw"),
 }
 
 
@@ -63,6 +67,17 @@ def test_eds_has_every_object_with_its_type_and_access(path: object, expected: d
     for (index, sub), (data_type, access) in expected.items():
         var = _variable(od, index, sub)
         assert (var.data_type, var.access_type) == (data_type, access), f"0x{index:04X}:{sub}"
+
+
+def test_the_joints_declare_their_joint_effects_record_and_the_gripper_none() -> None:
+    od = canopen.import_od(str(JOINT_EDS), 2)
+    effects = od[co.JOINT_EFFECTS]
+    assert isinstance(effects, ODRecord) and effects.name == "Joint effects"
+    assert sorted(effects.subindices) == [0, 1, 2]
+    assert effects[0].default == 2  # highest sub-index
+    assert [effects[s].name for s in (1, 2)] == ["compliance (deg/Nm)", "backlash (deg)"]
+    assert [(effects[s].default, effects[s].pdo_mappable) for s in (1, 2)] == [(0.0, False)] * 2
+    assert co.JOINT_EFFECTS not in canopen.import_od(str(GRIPPER_EDS), 6)
 
 
 def test_joint_pdos_map_position_and_status_on_sync() -> None:

@@ -18,6 +18,7 @@ from emulator_process import emulator_process
 from katanad.campaign.hardware import connect
 from katanad.campaign.verify import verification_targets, verify
 from katanad.emulation.truth import load_truth
+from katanad.kinematics.model import ArmModel
 from katanad.plan import validate
 from katanad.recording.reader import read_recording
 
@@ -89,7 +90,7 @@ def test_full_campaign_across_processes(emulator: dict[str, Any], tmp_path: Path
         np.testing.assert_allclose(stored, reported, atol=1e-4)
         targets = verification_targets(20, 77, plan)
         # The floor: the same verification commanded with the true parameters.
-        floor = verify(hw, targets, {"truth": truth, "new": stored}, plan)
+        floor = verify(hw, targets, {"truth": ArmModel(truth), "new": ArmModel(stored)}, plan)
     verified = recording.topic("/campaign/verification")
     new = np.mean([v["error_mm"] for v in verified if v["model"] == "new"])
     old = np.mean([v["error_mm"] for v in verified if v["model"] == "old"])

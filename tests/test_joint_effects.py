@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 import yaml
 from campaign_plans import TRUTH, small_plan
 
@@ -17,23 +18,48 @@ from katanad.campaign.hardware import connect, start_emulators
 from katanad.campaign.runner import Campaign
 from katanad.drivers.tracker import FrameSource, TrackerFrame
 from katanad.emulation.truth import load_truth
+from katanad.kinematics.model import PARAMETER_NAMES
 from katanad.recording.reader import read_recording
 
 
-def _truth_with_effects(tmp_path: Path) -> str:
+def _truth_with_effects(tmp_path: Path, changes: dict[str, dict[str, Any]] | None = None) -> str:
+    """The Table 2 arm with its play and deflection on: the truth file's values, or those with
+    ``changes`` (per section, keys replaced)."""
     doc = yaml.safe_load(Path(TRUTH).read_text(encoding="utf-8"))
     doc["backlash"]["enabled"] = True
     doc["deflection"]["enabled"] = True
+    for section, values in (changes or {}).items():
+        doc[section].update(values)
     path = tmp_path / "truth.yaml"
     path.write_text(yaml.safe_dump(doc), encoding="utf-8")
     return str(path)
 
 
-def _campaign(tmp_path: Path, name: str, truth: str, model: str, verified: bool = False) -> Any:
+#: A second arm: other play and compliances, a tool twice as heavy whose centre sits off the
+#: roll axis (so joint 5 carries a torque too); the plan states the same tool.
+SECOND_ARM: dict[str, dict[str, Any]] = {
+    "backlash": {"deg": [0.06, 0.02, 0.08, 0.03, 0.05]},
+    "deflection": {
+        "compliance_deg_per_nm": [0.0, 0.007, 0.003, 0.010, 0.005],
+        "tool_mass_kg": 1.0,
+        "tool_offset_mm": [0.0, 30.0, 40.0],
+    },
+}
+SECOND_TOOL = {"tool_mass_kg": 1.0, "tool_offset_mm": [0.0, 30.0, 40.0]}
+
+
+def _campaign(
+    tmp_path: Path,
+    name: str,
+    truth: str,
+    model: str,
+    verified: bool = False,
+    tool: dict[str, Any] | None = None,
+) -> Any:
     plan = small_plan(
         bus={"truth": truth},
         poses={"count": 118, "seed": 11},
-        calibration={"model": model},
+        calibration={"model": model, **(tool or {})},
         write_back={"mode": "apply" if verified else "dry-run"},
         verification={"enabled": verified, "count": 20, "seed": 77},
     )
@@ -42,30 +68,53 @@ def _campaign(tmp_path: Path, name: str, truth: str, model: str, verified: bool 
     return outcome
 
 
+def _geometry_error_mm_deg(result: Any, truth: Any) -> float:
+    """RMS over the identified kinematic parameters of identified minus true (mm and deg)."""
+    names = [n for n in result.identifiability.identified if n in PARAMETER_NAMES]
+    rows = [PARAMETER_NAMES.index(n) for n in names]
+    return float(np.sqrt(np.mean((result.parameters[rows] - truth.params[rows]) ** 2)))
+
+
+@pytest.fixture(scope="module")
+def geometric_arm(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """The same arm without play or deflection, calibrated and verified geometrically: the
+    floor of verification (the servo's settling and the tracker's noise) and of how well the
+    poses recover the geometry."""
+    return _campaign(tmp_path_factory.mktemp("floor"), "g", TRUTH, "geometric", verified=True)
+
+
+@pytest.mark.parametrize("arm", ["truth file", "second arm"])
 def test_compliance_and_backlash_are_found_and_the_held_out_error_falls_to_the_noise(
-    tmp_path: Path,
+    tmp_path: Path, geometric_arm: Any, arm: str
 ) -> None:
-    truth_file = _truth_with_effects(tmp_path)
+    second = arm == "second arm"
+    truth_file = _truth_with_effects(tmp_path, SECOND_ARM if second else None)
     truth = load_truth(Path(truth_file))
-    geometric_run = _campaign(tmp_path, "g", truth_file, "geometric", verified=True)
-    extended_run = _campaign(tmp_path, "e", truth_file, "compliance+backlash", verified=True)
+    tool = SECOND_TOOL if second else None
+    geometric_run = _campaign(tmp_path, "g", truth_file, "geometric", True, tool)
+    extended_run = _campaign(tmp_path, "e", truth_file, "compliance+backlash", True, tool)
     geometric, extended = geometric_run.result, extended_run.result
     assert geometric.validation["after"]["dp"] > 0.1  # the limit of a geometric calibration
     assert extended.validation["after"]["dp"] <= 0.04
     # Commanded through the full model (compliance and play pre-compensated), fresh targets
-    # land as well as the servo's settling allows (0.07 mm on a geometric arm).
-    assert extended_run.verification.mean("new") <= 0.1
+    # land within 1.5 times what a geometric arm's verification reaches.
+    floor = geometric_arm.verification.mean("new")
+    assert extended_run.verification.mean("new") <= 1.5 * floor, floor
     assert extended_run.verification.mean("new") < 0.5 * geometric_run.verification.mean("new")
     found = extended.joint_effects
     np.testing.assert_allclose(
         [found[f"backlash{j}"] for j in range(1, 6)], truth.backlash_deg, atol=0.01
     )
     np.testing.assert_allclose(
-        [found[f"compliance{j}"] for j in range(2, 5)],
-        truth.compliance_deg_per_nm[1:4],
-        atol=0.003,
+        [found[f"compliance{j}"] for j in range(2, 6)],
+        truth.compliance_deg_per_nm[1:],
+        atol=0.003 if second else 0.002,  # the second arm's joint-5 torque is small
     )
-    # the geometry is recovered as well as without the effects
+    # The geometry is recovered as well as on the arm without the effects (the same poses),
+    # where the geometric model alone on this arm is pulled away by them.
+    without = _geometry_error_mm_deg(geometric_arm.result, truth)
+    assert _geometry_error_mm_deg(extended, truth) <= 1.1 * without + 1e-3
+    assert _geometry_error_mm_deg(geometric, truth) > 1.5 * without
     report = (tmp_path / "e" / "report.md").read_text(encoding="utf-8")
     assert "## Beyond geometry: joint compliance and backlash" in report
 
@@ -165,3 +214,37 @@ def test_the_iso9283_test_commands_the_new_model_through_its_joint_effects(
     }
     assert ap["new"] <= 0.06, ap  # compliance and play pre-compensated at every pose
     assert ap["new"] < 0.1 * ap["old"], ap
+
+
+def test_the_stored_joint_effects_are_commanded_through_by_later_work_on_the_arm(
+    tmp_path: Path,
+) -> None:
+    """A compliance+backlash calibration written back stores its effects with the geometry
+    (here over KNI, in the model file); a later ISO 9283 test on the arm's stored model
+    commands through them. The same geometry stored without them misses by the play and the
+    sag: the effects, not the geometry, make the difference."""
+    truth = _truth_with_effects(tmp_path)
+    plan = small_plan(
+        bus={"truth": truth, "emulate": "kni"},
+        poses={"count": 118, "seed": 11},
+        calibration={"model": "compliance+backlash"},
+        write_back={"mode": "apply"},
+        verification={"enabled": False, "iso9283_cycles": 5},
+    )
+    ap: dict[str, float] = {}
+    with start_emulators(plan) as emulators, connect(plan, emulators) as hw:
+        outcome = Campaign(plan, tmp_path / "c", echo=lambda _: None).run(hw)
+        assert outcome.status == "done" and outcome.written, outcome.message
+        stored = hw.arm.read_model()
+        np.testing.assert_allclose(stored.effects, outcome.result.effects, atol=1e-9)
+        assert stored.effects[5:].min() > 0.02  # the play of every joint, as identified
+        for name, effects in (("with", stored.effects), ("without", None)):
+            hw.arm.write_model(stored.params, 2, effects=effects)
+            iso = Campaign(plan, tmp_path / name, echo=lambda _: None, iso9283_only=True)
+            test = iso.run(hw).iso9283["stored"]
+            assert test["joint_effects_compensated"] is (effects is not None)
+            ap[name] = float(np.mean([p["AP_mm"] for p in test["poses"].values()]))
+    assert ap["with"] <= 0.06, ap
+    assert ap["with"] < 0.5 * ap["without"], ap
+    before = yaml.safe_load((tmp_path / "c" / "params-before.yaml").read_text(encoding="utf-8"))
+    assert before["format"] == "katanad-parameters/1"  # the arm held a geometric model

@@ -80,7 +80,7 @@ def test_campaign_payloads_conform(hw: Hardware, frames: list[TrackerFrame]) -> 
     )
     conforms(verification, "katanad.VerificationPose")
     stored = hw.arm.read_model()
-    conforms(payloads.arm_parameters("read", stored.params, stored), "katanad.ArmParameters")
+    conforms(payloads.arm_parameters("read", stored), "katanad.ArmParameters")
     conforms(payloads.frame_transform(sample), "foxglove.FrameTransform")
     record = PoseRecord.measured(5, state, sample, "valid")
     conforms(record.to_json(), SCHEMA)

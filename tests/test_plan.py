@@ -214,3 +214,24 @@ def test_a_unidirectional_lead_in_stays_inside_the_joint_margin() -> None:
             }
         )
     assert validate({"motion": {"final_approach": "unidirectional"}}).motion.final_approach_deg == 2
+
+
+def test_the_motion_time_estimate_counts_the_unidirectional_lead_ins() -> None:
+    """Each pose reached by way of a point 2 deg below it: one more short move per pose, which
+    the estimate adds (and ``katanad poses`` prints) on top of the same order's straight moves."""
+    from katanad.campaign.poses import describe
+    from katanad.poses.sequence import move_time
+
+    doc = {"poses": {"count": 40, "seed": 3}}
+    free = plan_poses(validate(doc)).sequence
+    plan = validate(doc | {"motion": {"final_approach": "unidirectional"}})
+    poses = plan_poses(plan)
+    s = poses.sequence
+    assert free.lead_in_s == 0.0
+    one_lead_in = float(move_time(np.full(5, 2.0), plan.motion.profile()))
+    # 39 steps, each a lead-in more; the long move to the point below a pose is a little
+    # longer or shorter than straight to it, never by as much as the lead-in itself
+    assert 0.0 < s.lead_in_s < 2 * 39 * one_lead_in
+    assert s.lead_in_s > 0.5 * 39 * one_lead_in
+    assert s.total_s > free.total_s
+    assert f"lead-ins add {s.lead_in_s:.0f} s" in describe(poses)

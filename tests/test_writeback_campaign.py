@@ -89,7 +89,7 @@ def test_a_link_cut_during_write_back_is_reported_and_the_campaign_resumes(
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     assert "written to the arm: yes" in resumed.stdout
     held = observe(emu.can_port)
-    assert {cal for _, _, cal in held.values()} == {zlib.crc32(directory.name.encode())}
+    assert {cal for _, _, cal, _ in held.values()} == {zlib.crc32(directory.name.encode())}
     assert emu.stored() == held
     events = read_recording(directory / "campaign-002.mcap").topic("/campaign/events")
     assert "mixed-model" in [e["kind"] for e in events]  # the resumed run saw the mix

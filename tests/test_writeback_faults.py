@@ -1,11 +1,12 @@
 """Issue 14.3: the link to the bus dies in the middle of a model write.
 
-Between katanad and a `katanad emulate` process sits a loopback forwarder (tests/tcp_cut.py),
-cut at swept moments of the write: just before or just after the k-th SDO request that changes
-the arm. Afterwards a plain canopen client reads, directly from the emulator, what each node
-works with (RAM), and the emulator's non-volatile memory says what a power cycle would bring
-back; katanad's claim about both must be true, node by node, and a write reported complete must
-have left the new set everywhere.
+Between the motor-bus driver and a `katanad emulate` process sits a loopback forwarder
+(tests/tcp_cut.py), cut at swept moments of the write: just before or just after the k-th SDO
+request that changes the arm. Each write changes every node's link record (0x2100) and every
+joint node's joint effects (0x2103). Afterwards a plain canopen client reads, directly from the
+emulator, what each node works with (RAM), and the emulator's non-volatile memory says what a
+power cycle would bring back; the driver's claim about both must be true, node by node, and a
+write reported complete must have left the new set everywhere.
 """
 
 from __future__ import annotations
@@ -19,18 +20,21 @@ import numpy as np
 import pytest
 from emulator_process import EmulatorProcess, emulator_process
 from model_write import (
+    EFFECTS_A,
+    EFFECTS_B,
     SET_A,
     SET_B,
     at_model_request,
     check_claim,
     model_write_requests,
     observe,
-    socketcand_arm,
+    socketcand_driver,
     targets,
 )
 from tcp_cut import CuttableLink
 
 from katanad.arm.canopen_arm import CanopenArm
+from katanad.arm.coding import link_records
 from katanad.drivers.emulator.arm import ArmEmulator
 from katanad.drivers.katana import cia402 as od
 from katanad.drivers.katana.config import BusConfig
@@ -43,8 +47,8 @@ STAMP = 1_800_000_000
 @pytest.fixture(scope="module")
 def emu(tmp_path_factory: pytest.TempPathFactory) -> Iterator[EmulatorProcess]:
     with emulator_process(tmp_path_factory.mktemp("nvm")) as process:
-        with socketcand_arm(process.can_port) as arm:  # a known set, stored in every node
-            arm.write_model(SET_A, 1, stamp=STAMP)
+        with socketcand_driver(process.can_port) as arm:  # a known set, stored in every node
+            arm.write_model(link_records(SET_A), 1, stamp=STAMP, effects=EFFECTS_A)
         yield process
 
 
@@ -62,29 +66,37 @@ def test_a_write_cut_at_any_moment_is_reported_truthfully(emu: EmulatorProcess) 
     with CuttableLink(emu.can_port) as link:
         recorder = _Recorder()
         link.cut_at(recorder)
-        with socketcand_arm(link.port) as arm:  # uncut: how many requests a whole write takes
-            arm.write_model(SET_B, 2, stamp=STAMP + 1)
+        with socketcand_driver(link.port) as arm:  # uncut: how many requests a whole write takes
+            arm.write_model(link_records(SET_B), 2, stamp=STAMP + 1, effects=EFFECTS_B)
         requests = model_write_requests(recorder.data)
         total = len(requests)
         stores = [k for k, r in enumerate(requests, start=1) if r.index == od.STORE_PARAMETERS]
         assert len(stores) == 6 and stores[-1] == total  # the stores come last, one per node
-        # 18 moments spread over the nodes' downloads and read-backs, and every store.
-        moments = sorted({int(k) for k in np.linspace(1, stores[0] - 1, 18).round()} | {*stores})
+        effects = [  # every joint's two 0x2103 downloads (and its read-back's two uploads)
+            k for k, r in enumerate(requests, start=1) if r.index == od.JOINT_EFFECTS
+        ]
+        downloads = [k for k in effects if requests[k - 1].command & 0xE0 == 0x20]
+        assert len(downloads) == 10 and len(effects) == 20, effects
+        # 18 moments spread over the nodes' downloads and read-backs, both 0x2103 downloads of
+        # the first, a middle and the last joint, and every store.
+        spread = {int(k) for k in np.linspace(1, stores[0] - 1, 18).round()}
+        moments = sorted(spread | {*downloads[:2], *downloads[4:6], *downloads[-2:], *stores})
         ram, nvm = observe(emu.can_port), emu.stored()
         claims: Counter[tuple[str, str]] = Counter()  # (in use, stored) as reported
         for i, k in enumerate(moments):
             before_ram, before_nvm = ram, nvm
             params, cal, stamp = (SET_A, SET_B)[i % 2], 100 + i, STAMP + 100 + i
+            joint_effects = (EFFECTS_A, EFFECTS_B)[i % 2]
             after = i % 3 != 0  # mostly the request arrives and its answer is lost
             link.cut_at(at_model_request(k, after))
             outcome = None
-            with socketcand_arm(link.port) as arm:
+            with socketcand_driver(link.port) as arm:
                 try:
-                    arm.write_model(params, cal, stamp=stamp)
+                    arm.write_model(link_records(params), cal, stamp=stamp, effects=joint_effects)
                 except ParameterWriteError as exc:
                     outcome = exc.outcome
             ram, nvm = observe(emu.can_port), emu.stored()
-            target = targets(params, stamp, cal)
+            target = targets(params, stamp, cal, joint_effects)
             moment = f"cut {'after' if after else 'before'} request {k}/{total}"
             assert link.was_cut.is_set(), moment
             assert outcome is not None, f"{moment}: a cut write was reported complete"

@@ -29,8 +29,6 @@ from katanad.calibration.identify import METHODS, CalibrationResult, Options, id
 from katanad.calibration.influence import influence
 from katanad.calibration.methods import PaperOptions
 from katanad.calibration.problem import (
-    BACKLASH_NAMES,
-    COMPLIANCE_NAMES,
     JointEffects,
     Measurements,
     extend,
@@ -41,6 +39,8 @@ from katanad.emulation.truth import load_truth
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.gravity import gravity_torques
 from katanad.kinematics.model import (
+    BACKLASH_NAMES,
+    COMPLIANCE_NAMES,
     PAPER_PARAMETERS,
     PAPER_TABLE2,
     PARAMETER_NAMES,

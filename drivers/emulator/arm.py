@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import struct
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from functools import partial
 from pathlib import Path
 from typing import ParamSpec, TypeVar
@@ -50,8 +50,11 @@ class ArmEmulator:
     """Six CANopen nodes of an emulated Katana 450 on the python-can virtual bus ``channel``.
 
     ``physics`` is the arm behind the nodes. ``speed`` scales emulated time (0: moves complete
-    instantly). ``state_dir`` holds the arm's non-volatile memory (the stored link parameters);
-    None keeps it in RAM for this instance. ``seed`` draws the servos' settling residuals.
+    instantly). ``state_dir`` holds the arm's non-volatile memory (the stored model); None keeps
+    it in RAM for this instance. ``seed`` draws the servos' settling residuals.
+    ``without_effects``: joint nodes with firmware from before the joint-effects object 0x2103
+    (their object dictionary lacks it: an SDO to it aborts 0x06020000). The stored model, 0x2103
+    included, is only stored: the physics never reads it.
     Close it (or use it as a context manager) to stop its threads.
     """
 
@@ -62,7 +65,11 @@ class ArmEmulator:
         speed: float = 1.0,
         state_dir: Path | None = None,
         seed: int = 0,
+        without_effects: Collection[int] = (),
     ) -> None:
+        unknown = sorted(set(without_effects) - set(JOINT_NODES))
+        if unknown:
+            raise ValueError(f"only joint nodes {list(JOINT_NODES)} hold 0x2103, not {unknown}")
         self.physics = physics
         self.clock = Clock(speed)
         self.faults = Faults()
@@ -76,7 +83,10 @@ class ArmEmulator:
         self._pending: dict[int, tuple[int, int]] = {}
         self._pending_profile: dict[int, dict[int, int]] = {}
         for node_id in ALL_NODES:
-            node = canopen.LocalNode(node_id, str(eds_for_node(node_id)))
+            dictionary = canopen.import_od(str(eds_for_node(node_id)), node_id)
+            if node_id in without_effects:
+                del dictionary[co.JOINT_EFFECTS]
+            node = canopen.LocalNode(node_id, dictionary)
             self.network.add_node(node)
             self.nodes[node_id] = node
             self._regs[node_id] = Registers(node)
@@ -125,7 +135,8 @@ class ArmEmulator:
             regs.put(co.LINK_PARAMETERS, sub, value)
         for key, value in self.memory.load(node_id).items():
             index, subindex = key.split(":")
-            regs.put(int(index, 16), int(subindex), value)
+            if regs.has(int(index, 16)):  # a firmware ignores what it has no object for
+                regs.put(int(index, 16), int(subindex), value)
         if node_id in JOINT_NODES:
             limits = self.physics.soft_limits_counts[node_id - 1]
             for sub in (1, 2):

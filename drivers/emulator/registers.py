@@ -14,11 +14,13 @@ from canopen.objectdictionary import ODVariable
 from ..errors import DriverInputError
 from ..katana import cia402 as co
 
-#: Registers persisted by a 0x1010 store: the arm's kinematic model.
-PERSISTED = [(co.LINK_PARAMETERS, s) for s in range(1, 6)] + [
-    (co.CALIBRATION_STAMP, 0),
-    (co.CALIBRATION_ID, 0),
-]
+#: Registers persisted by a 0x1010 store: the arm's kinematic model (each node stores those its
+#: object dictionary has: the joint effects 0x2103 are on the joint nodes only).
+PERSISTED = (
+    [(co.LINK_PARAMETERS, s) for s in range(1, 6)]
+    + [(co.JOINT_EFFECTS, s) for s in (1, 2)]
+    + [(co.CALIBRATION_STAMP, 0), (co.CALIBRATION_ID, 0)]
+)
 
 
 def memory_key(index: int, sub: int) -> str:
@@ -73,6 +75,10 @@ class Registers:
     def put(self, index: int, sub: int, value: float | int) -> None:
         self.node.data_store.setdefault(index, {})[sub] = self._var(index, sub).encode_raw(value)
 
+    def has(self, index: int) -> bool:
+        """Whether the node's object dictionary has the object ``index``."""
+        return index in self.node.object_dictionary
+
     def persisted(self) -> dict[str, float | int]:
         """What a 0x1010 store writes to the non-volatile memory, keyed as the file keys it."""
-        return {memory_key(i, s): self.get(i, s) for i, s in PERSISTED}
+        return {memory_key(i, s): self.get(i, s) for i, s in PERSISTED if self.has(i)}

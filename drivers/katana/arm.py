@@ -1,8 +1,9 @@
 """The Katana 450 motor-bus client: CANopen (CiA 301 + 402 profile position) on any python-can bus.
 
-It speaks the arm's own terms: encoder counts, CiA 402 statuswords, and each node's raw 0x2100
-link record (node -> 5 values). What a count or a record means to a kinematic model is the
-application's business, and so are the software limits: they come in, in counts, per joint.
+It speaks the arm's own terms: encoder counts, CiA 402 statuswords, each node's raw 0x2100
+link record (node -> 5 values) and each joint node's raw 0x2103 joint effects (node ->
+compliance, backlash). What a count or a record means to a kinematic model is the application's
+business, and so are the software limits: they come in, in counts, per joint.
 
 Life cycle, explicit: constructing connects nothing; ``open()`` connects and boots the nodes
 (NMT, identity, heartbeats, PDOs, drive configuration) and allows reading and writing the stored
@@ -177,10 +178,11 @@ class KatanaArm:
         with); lifts the halt latch."""
         self._motion.recover()
 
-    # -- the stored model (0x2100-0x2102) ----------------------------------------------------
+    # -- the stored model (0x2100-0x2103) ----------------------------------------------------
 
     def read_model(self) -> StoredRecords:
-        """Every node's stored record, stamp and calibration id."""
+        """Every node's stored record, stamp and calibration id, and every joint node's
+        effects (``effects_supported`` False if a joint node has no 0x2103)."""
         return self._models.read_model()
 
     def write_model(
@@ -189,8 +191,13 @@ class KatanaArm:
         calibration_id: int,
         stamp: int | None = None,
         should_stop: Callable[[], bool] | None = None,
+        effects: Mapping[int, Sequence[float]] | None = None,
     ) -> StoredRecords:
-        """Write, verify and store every node's record (node -> 5 values) in all six nodes: all
-        or nothing (see ``ModelStore.write_model``). Returns what the arm now holds."""
-        self.records = self._models.write_model(records, calibration_id, stamp, should_stop)
+        """Write, verify and store every node's record (node -> 5 values) in all six nodes, and
+        every joint node's effects (joint node -> compliance deg/N·m, backlash deg; None: all
+        zero, a geometric model): all or nothing (see ``ModelStore.write_model``). Returns what
+        the arm now holds."""
+        self.records = self._models.write_model(
+            records, calibration_id, stamp, should_stop, effects=effects
+        )
         return self.records

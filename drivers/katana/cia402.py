@@ -22,6 +22,9 @@ ENCODER_REFERENCED = 0x2000
 LINK_PARAMETERS = 0x2100
 CALIBRATION_STAMP = 0x2101
 CALIBRATION_ID = 0x2102
+#: Joint nodes only: sub 1 compliance (deg per N·m of gravity torque), sub 2 backlash (deg of full
+#: play), REAL32. Firmware from before it has no such object (SDO abort 0x06020000).
+JOINT_EFFECTS = 0x2103
 
 # CiA 402 drive objects.
 CONTROLWORD = 0x6040

@@ -61,4 +61,6 @@ def check_real32(values: NDArray[np.generic] | Sequence[float], what: str = "val
     unfit = ~(np.abs(v) <= REAL32_MAX)  # NaN included
     if np.any(unfit):
         i = int(np.argmax(unfit))
-        raise ValueError(f"{what} {i} = {v[i]!r} does not fit a REAL32 (|x| <= {REAL32_MAX:.3e})")
+        raise ValueError(
+            f"{what} {i} = {float(v[i])!r} does not fit a REAL32 (|x| <= {REAL32_MAX:.3e})"
+        )

@@ -1,6 +1,11 @@
 """The kinematic model the arm's nodes store (0x2100 link record, 0x2101 stamp, 0x2102
-calibration id), read, and written all or nothing: verified by read-back, stored (0x1010), rolled
-back node by node on any failure, with an account of what each node holds afterwards.
+calibration id, and on the joint nodes 0x2103 joint effects), read, and written all or nothing:
+verified by read-back, stored (0x1010), rolled back node by node on any failure, with an account
+of what each node holds afterwards.
+
+A joint node whose firmware predates 0x2103 answers it with SDO abort 0x06020000 ("object does
+not exist"): its effects read as zero, a model with none (a purely geometric one) is written
+without them, and one with any is refused before anything is written.
 """
 
 from __future__ import annotations
@@ -8,33 +13,55 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import can
 import numpy as np
 from canopen.sdo.exceptions import SdoAbortedError
 
 from . import cia402 as od
-from .cia402 import ALL_NODES
+from .cia402 import ALL_NODES, JOINT_NODES
 from .encoding import RECORD_SLOTS, as_real32, check_real32
 from .errors import BusError, Holds, ParameterWriteError, WriteOutcome, nodes_text
 from .link import NodeLink
 
-#: One node's stored model: its five 0x2100 values, stamp (0x2101) and calibration id (0x2102).
-_NodeModel = tuple[tuple[float, ...], int, int]
+#: Values in a joint node's 0x2103 record: compliance (deg per N·m), backlash (deg).
+EFFECT_SLOTS = 2
+#: The effects of a purely geometric model, and what a node without 0x2103 reads as.
+NO_EFFECTS: tuple[float, float] = (0.0, 0.0)
+#: SDO abort code of an object the node does not have (CiA 301).
+_ABORT_NO_OBJECT = 0x06020000
 
 
-#: The stamp a node holds while its link record is being written (UNSIGNED32 max, the year 2106:
-#: never a real one). Written first and replaced last, so a node cut off half-way says so.
+class _NodeModel(NamedTuple):
+    """One node's stored model: its five 0x2100 values, stamp (0x2101), calibration id (0x2102)
+    and, on a joint node, its two 0x2103 values (the gripper has none: ``()``)."""
+
+    record: tuple[float, ...]
+    stamp: int
+    cal: int
+    effects: tuple[float, ...]
+
+
+#: The stamp a node holds while its link record or joint effects are being written (UNSIGNED32
+#: max, the year 2106: never a real one). Written first and replaced last, so a node cut off
+#: half-way says so.
 WRITING_STAMP = 0xFFFFFFFF
 
 
 @dataclass(frozen=True)
 class StoredRecords:
-    """What the arm's nodes hold: per node its five 0x2100 values, calibration stamp and id."""
+    """What the arm's nodes hold: per node its five 0x2100 values, calibration stamp and id;
+    per joint node its 0x2103 joint effects (compliance deg/N·m, backlash deg), REAL32 as stored.
+
+    ``effects_supported`` is False if any joint node has no 0x2103 (firmware from before it):
+    its effects read as (0.0, 0.0), and only a model without effects can be written."""
 
     records: Mapping[int, tuple[float, ...]]
     stamps: dict[int, int]
     calibration_ids: dict[int, int]
+    effects: Mapping[int, tuple[float, float]]
+    effects_supported: bool
 
     def mixed(self) -> str | None:
         """None if all six nodes hold one set (one stamp, one calibration id); else what each
@@ -69,26 +96,67 @@ def as_records(records: Mapping[int, Sequence[float]]) -> dict[int, tuple[float,
     return out
 
 
+def as_effects(effects: Mapping[int, Sequence[float]] | None) -> dict[int, tuple[float, float]]:
+    """Every joint node's 0x2103 values (compliance, backlash) as the nodes will hold them
+    (REAL32); None is a model without effects (all zero). Refused (ValueError) before any frame:
+    a joint node missing (or the gripper given), a pair of the wrong length, or a value a REAL32
+    cannot hold."""
+    if effects is None:
+        return dict.fromkeys(JOINT_NODES, NO_EFFECTS)
+    if sorted(effects) != list(JOINT_NODES):
+        raise ValueError(
+            f"joint effects are one pair per joint node {list(JOINT_NODES)}, got {sorted(effects)}"
+        )
+    out = {}
+    for node in JOINT_NODES:
+        values = np.asarray(effects[node], dtype=float)
+        if values.shape != (EFFECT_SLOTS,):
+            raise ValueError(
+                f"node {node}: joint effects are {EFFECT_SLOTS} values (compliance, backlash), "
+                f"got {values.shape}"
+            )
+        check_real32(values, f"node {node} joint effect")
+        compliance, backlash = (float(v) for v in as_real32(values))
+        out[node] = (compliance, backlash)
+    return out
+
+
 class ModelStore:
     """Reads and writes the stored model over one ``NodeLink`` (SDO only: no drive is touched)."""
 
     def __init__(self, link: NodeLink) -> None:
         self._link = link
+        #: Joint nodes found without 0x2103 by their last read (firmware from before it).
+        self._without_effects: set[int] = set()
 
     def _read_node_model(self, node_id: int) -> _NodeModel:
         sdo = self._link.nodes[node_id].sdo
-        with self._link.sdo_fault(node_id, "reading link parameters"):
+        with self._link.sdo_fault(node_id, "reading the stored model"):
             record = tuple(float(sdo[od.LINK_PARAMETERS][s].raw) for s in range(1, 6))
-            return record, int(sdo[od.CALIBRATION_STAMP].raw), int(sdo[od.CALIBRATION_ID].raw)
+            effects = self._read_effects(node_id)
+            stamp, cal = int(sdo[od.CALIBRATION_STAMP].raw), int(sdo[od.CALIBRATION_ID].raw)
+        return _NodeModel(record, stamp, cal, effects)
+
+    def _read_effects(self, node_id: int) -> tuple[float, ...]:
+        """A joint node's 0x2103 values; (0.0, 0.0) from a node without the object (noted in
+        ``_without_effects``); () from the gripper, which has none."""
+        if node_id not in JOINT_NODES:
+            return ()
+        sdo = self._link.nodes[node_id].sdo
+        try:
+            compliance = float(sdo[od.JOINT_EFFECTS][1].raw)
+        except SdoAbortedError as exc:
+            if exc.code != _ABORT_NO_OBJECT:
+                raise
+            self._without_effects.add(node_id)
+            return NO_EFFECTS
+        self._without_effects.discard(node_id)
+        return compliance, float(sdo[od.JOINT_EFFECTS][2].raw)
 
     def read_model(self) -> StoredRecords:
         """The kinematic model stored in the arm's nodes."""
         per_node = {n: self._read_node_model(n) for n in ALL_NODES}
-        return StoredRecords(
-            {n: v[0] for n, v in per_node.items()},
-            {n: v[1] for n, v in per_node.items()},
-            {n: v[2] for n, v in per_node.items()},
-        )
+        return _stored_records(per_node, not self._without_effects)
 
     def write_node_model(
         self,
@@ -97,27 +165,47 @@ class ModelStore:
         stamp: int,
         cal: int,
         current: _NodeModel | None = None,
+        effects: tuple[float, ...] | None = None,
     ) -> None:
-        """Download one node's record, stamp and id, and verify them by reading back. With
-        ``current`` (what the node holds), only what differs is sent. While the record is
-        incomplete the stamp reads ``WRITING_STAMP``."""
-        sdo = self._link.nodes[node_id].sdo
+        """Download one node's record, joint effects (a joint node's two 0x2103 values; None:
+        zero on a joint, none on the gripper), stamp and id, and verify them by reading back.
+        With ``current`` (what the node holds), only what differs is sent; without it, a node
+        known to lack 0x2103 is sent no effects (zero is what it reads as). While the record or
+        the effects are incomplete the stamp reads ``WRITING_STAMP``."""
+        if effects is None:
+            effects = NO_EFFECTS if node_id in JOINT_NODES else ()
         changed = [
-            (sub, value)
+            (od.LINK_PARAMETERS, sub, value)
             for sub, value in enumerate(record, start=1)
-            if current is None or current[0][sub - 1] != value
+            if current is None or current.record[sub - 1] != value
         ]
-        with self._link.sdo_fault(node_id, "writing link parameters"):
-            if changed:
-                sdo[od.CALIBRATION_STAMP].raw = WRITING_STAMP
-            for sub, value in changed:
-                sdo[od.LINK_PARAMETERS][sub].raw = value
-            if current is None or current[2] != cal:
-                sdo[od.CALIBRATION_ID].raw = cal
-            if changed or current is None or current[1] != stamp:
-                sdo[od.CALIBRATION_STAMP].raw = stamp
-        if self._read_node_model(node_id) != (record, stamp, cal):
+        was = current.effects if current is not None else None
+        if was is None and node_id in self._without_effects:
+            was = NO_EFFECTS
+        changed += [
+            (od.JOINT_EFFECTS, sub, value)
+            for sub, value in enumerate(effects, start=1)
+            if was is None or was[sub - 1] != value
+        ]
+        if changed:
+            self._download(node_id, od.CALIBRATION_STAMP, 0, WRITING_STAMP)
+        for index, sub, value in changed:
+            self._download(node_id, index, sub, value)
+        if current is None or current.cal != cal:
+            self._download(node_id, od.CALIBRATION_ID, 0, cal)
+        if changed or current is None or current.stamp != stamp:
+            self._download(node_id, od.CALIBRATION_STAMP, 0, stamp)
+        if self._read_node_model(node_id) != _NodeModel(record, stamp, cal, effects):
             raise BusError(node_id, "read-back differs from what was written")
+
+    def _download(self, node_id: int, index: int, sub: int, value: float) -> None:
+        """One SDO download of the stored model (``sub`` 0: a variable), a fault naming it."""
+        sdo = self._link.nodes[node_id].sdo
+        with self._link.sdo_fault(node_id, f"writing the stored model, 0x{index:04X}:{sub}"):
+            if sub:
+                sdo[index][sub].raw = value
+            else:
+                sdo[index].raw = value
 
     def _store(self, node_id: int) -> None:
         with self._link.sdo_fault(node_id, "store (0x1010)"):
@@ -129,30 +217,39 @@ class ModelStore:
         calibration_id: int,
         stamp: int | None = None,
         should_stop: Callable[[], bool] | None = None,
+        effects: Mapping[int, Sequence[float]] | None = None,
     ) -> StoredRecords:
-        """Write, verify and store every node's record (node -> 5 values): all or nothing.
+        """Write, verify and store every node's record (node -> 5 values) and every joint node's
+        effects (joint node -> compliance deg/N·m, backlash deg; None: all zero, a purely
+        geometric model, which clears the effects an earlier write left): all or nothing.
 
         If anything goes wrong before the last node is stored (a node refuses, the bus fails,
         ``should_stop()`` turns true between two nodes, Ctrl-C, a bug), every node changed gets
         its previous values back (stored again if it had been) and ParameterWriteError says what
-        the arm holds then, node by node. Values are stored as REAL32; the returned model is what
-        the arm now holds.
+        the arm holds then, node by node. Non-zero effects on an arm with a joint node without
+        0x2103 are a ParameterWriteError naming the node, raised before anything is written.
+        Values are stored as REAL32; the returned model is what the arm now holds.
         """
         stored_records = as_records(records)
+        stored_effects = as_effects(effects)
         stamp = int(time.time()) if stamp is None else stamp
         if stamp == WRITING_STAMP:
             raise ValueError(f"stamp 0x{WRITING_STAMP:X} is reserved: it marks a write under way")
-        target = {n: (stored_records[n], stamp, calibration_id) for n in ALL_NODES}
+        target = {
+            n: _NodeModel(stored_records[n], stamp, calibration_id, stored_effects.get(n, ()))
+            for n in ALL_NODES
+        }
         in_use = dict.fromkeys(ALL_NODES, Holds.OLD)
         stored = dict.fromkeys(ALL_NODES, Holds.OLD)
         before: dict[int, _NodeModel] = {}
         try:
             for node_id in ALL_NODES:
                 before[node_id] = self._read_node_model(node_id)
+            self._refuse_effects_without_object(stored_effects)
             for node_id in ALL_NODES:
                 _stop_if(should_stop)
                 in_use[node_id] = Holds.UNKNOWN
-                self.write_node_model(node_id, *target[node_id], current=before[node_id])
+                self._write_node(node_id, target[node_id], current=before[node_id])
                 in_use[node_id] = Holds.NEW
             for node_id in ALL_NODES:
                 _stop_if(should_stop)
@@ -169,11 +266,26 @@ class ModelStore:
                 node, detail = None, f"failed: {exc!r}"
             raise ParameterWriteError(node, detail, outcome) from exc
         # Every node was read back equal to its target: no need to ask the bus again.
-        return StoredRecords(
-            stored_records,
-            dict.fromkeys(ALL_NODES, stamp),
-            dict.fromkeys(ALL_NODES, calibration_id),
+        return _stored_records(target, not self._without_effects)
+
+    def _write_node(self, node_id: int, model: _NodeModel, current: _NodeModel) -> None:
+        self.write_node_model(
+            node_id, model.record, model.stamp, model.cal, current=current, effects=model.effects
         )
+
+    def _refuse_effects_without_object(self, effects: Mapping[int, tuple[float, float]]) -> None:
+        """A BusError naming the joint nodes without 0x2103 if the model has any non-zero
+        effect (they were read just before: nothing has been written yet)."""
+        lacking = sorted(self._without_effects)
+        given = [n for n in JOINT_NODES if effects[n] != NO_EFFECTS]
+        if lacking and given:
+            raise BusError(
+                lacking[0],
+                f"{nodes_text(lacking)} {'has' if len(lacking) == 1 else 'have'} no joint-effects "
+                f"object 0x{od.JOINT_EFFECTS:04X} (firmware from before it), so this arm holds "
+                "no joint effects: only a model without them can be written, not one with "
+                f"effects on {nodes_text(given)}",
+            )
 
     def _store_tracked(self, node_id: int, stored: dict[int, Holds], result: Holds) -> None:
         """Store the node; ``stored[node_id]`` becomes ``result`` once it confirms, stays as it
@@ -209,7 +321,7 @@ class ModelStore:
                 lost = False
                 if current != before[node_id]:  # else it refused, or was never reached
                     in_use[node_id] = Holds.UNKNOWN
-                    self.write_node_model(node_id, *before[node_id], current=current)
+                    self._write_node(node_id, before[node_id], current=current)
                     rolled_back.append(node_id)
                 in_use[node_id] = Holds.OLD
                 if stored[node_id] is not Holds.OLD:
@@ -228,6 +340,16 @@ class ModelStore:
         except BusError:
             return Holds.UNKNOWN
         return Holds.OLD if current == old else Holds.NEW if current == new else Holds.UNKNOWN
+
+
+def _stored_records(per_node: Mapping[int, _NodeModel], effects_supported: bool) -> StoredRecords:
+    return StoredRecords(
+        {n: m.record for n, m in per_node.items()},
+        {n: m.stamp for n, m in per_node.items()},
+        {n: m.cal for n, m in per_node.items()},
+        {n: (per_node[n].effects[0], per_node[n].effects[1]) for n in JOINT_NODES},
+        effects_supported,
+    )
 
 
 class _Stopped(Exception):  # noqa: N818 - a request, not an error

@@ -1,5 +1,6 @@
 """The arm interface over the CANopen driver (``katanad.drivers.katana``): model angles to and
-from encoder counts and the 23-vector to and from the nodes' records (``katanad.arm.coding``),
+from encoder counts, the 23-vector to and from the nodes' 0x2100 records and the 10 joint
+effects to and from the joint nodes' 0x2103 (``katanad.arm.coding``),
 with Table 1's joint limits as the software limits the driver writes to the drives and checks."""
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ import numpy as np
 from katanad.arm.coding import (
     SOFT_LIMITS_COUNTS,
     counts_to_model,
+    effect_records,
+    effects_from_records,
     link_records,
     model_to_counts,
     params_from_records,
@@ -43,6 +46,8 @@ def _model(stored: StoredRecords) -> StoredModel:
         {str(node): stamp for node, stamp in stored.stamps.items()},
         {str(node): cal for node, cal in stored.calibration_ids.items()},
         stored.mixed(),
+        effects_from_records(stored.effects),
+        stored.effects_supported,
     )
 
 
@@ -152,7 +157,11 @@ class CanopenArm:
         calibration_id: int,
         stamp: int | None = None,
         should_stop: Callable[[], bool] | None = None,
+        effects: FloatArray | None = None,
     ) -> StoredModel:
         records = link_records(np.asarray(params, dtype=float))
-        self._model = _model(self.driver.write_model(records, calibration_id, stamp, should_stop))
+        stored = self.driver.write_model(
+            records, calibration_id, stamp, should_stop, effects=effect_records(effects)
+        )
+        self._model = _model(stored)
         return self._model

@@ -24,7 +24,14 @@ from katanad.drivers.katana.encoding import (
     kni_angle,
     kni_counts,
 )
-from katanad.kinematics.model import JOINT_LIMITS, LINKS, N_PARAMETERS, FloatArray
+from katanad.kinematics.model import (
+    JOINT_LIMITS,
+    LINKS,
+    N_EFFECTS,
+    N_JOINTS,
+    N_PARAMETERS,
+    FloatArray,
+)
 
 #: model angle = KNI angle + shift; maps each KNI range onto the Table 1 limits.
 MODEL_SHIFT_DEG: FloatArray = JOINT_LIMITS[:, 0] - np.minimum(
@@ -100,3 +107,20 @@ def params_from_records(records: Mapping[int, Sequence[float]]) -> FloatArray:
             if i is not None:
                 p[i] = value
     return p
+
+
+def effect_records(effects: FloatArray | None) -> dict[int, tuple[float, float]]:
+    """Per joint node, its 0x2103 values (compliance, backlash) of the 10 joint effects (None:
+    all zero). A value a REAL32 cannot hold is refused (ValueError) here."""
+    e = np.zeros(N_EFFECTS) if effects is None else np.asarray(effects, dtype=float)
+    if e.shape != (N_EFFECTS,):
+        raise ValueError(f"the joint effects are {N_EFFECTS} values, got shape {e.shape}")
+    check_real32(e, "joint effect")
+    e = as_real32(e)
+    return {j: (float(e[j - 1]), float(e[N_JOINTS + j - 1])) for j in range(1, N_JOINTS + 1)}
+
+
+def effects_from_records(records: Mapping[int, Sequence[float]]) -> FloatArray:
+    """The 10 joint effects from every joint node's 0x2103 values."""
+    joints = range(1, N_JOINTS + 1)
+    return np.array([records[j][0] for j in joints] + [records[j][1] for j in joints])

@@ -17,7 +17,7 @@ thread. Every other call belongs to the one thread that drives the arm, one call
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol, Self
 
 import numpy as np
@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from katanad.drivers.arrays import IntArray
 from katanad.drivers.katana.config import ArmSettings
-from katanad.kinematics.model import FloatArray
+from katanad.kinematics.model import NO_EFFECTS, FloatArray
 
 
 @dataclass(frozen=True)
@@ -45,9 +45,10 @@ class JointState:
 
 @dataclass(frozen=True)
 class StoredModel:
-    """The kinematic model the arm's store holds: the 23 parameters, and per place the store
-    keeps them (CANopen: each node, "1".."6"; KNI: the model file) the calibration stamp and id
-    written with them."""
+    """The model the arm's store holds: the 23 parameters and the 10 joint effects
+    (``katanad.kinematics.model.EFFECT_NAMES``; all zero for a geometric model), and per place
+    the store keeps them (CANopen: each node, "1".."6"; KNI: the model file) the calibration
+    stamp and id written with them."""
 
     params: FloatArray  # (23,)
     stamps: Mapping[str, int]
@@ -55,6 +56,10 @@ class StoredModel:
     #: None if the places agree; else what each holds (a write that did not complete, or a
     #: store changed behind katanad's back).
     disagreement: str | None = None
+    effects: FloatArray = field(default_factory=lambda: NO_EFFECTS)  # (10,)
+    #: False where the store has no place for joint effects (CANopen nodes whose firmware
+    #: predates object 0x2103): they read as zero, and only a geometric model can be written.
+    effects_supported: bool = True
 
     def mixed(self) -> str | None:
         """None if the store holds one model; else what each place holds."""
@@ -141,6 +146,9 @@ class Arm(Protocol):
         calibration_id: int,
         stamp: int | None = None,
         should_stop: Callable[[], bool] | None = None,
+        effects: FloatArray | None = None,
     ) -> StoredModel:
-        """Write, verify and store the 23 parameters: all or nothing (``ParameterWriteError``
-        says what the arm holds if it did not complete). Returns what the arm now holds."""
+        """Write, verify and store the 23 parameters and the 10 joint effects (None: zero, a
+        geometric model, which clears what an earlier calibration stored): all or nothing (a
+        ``ModelWriteError`` says what the arm holds if it did not complete). Returns what the
+        arm now holds."""

@@ -221,8 +221,9 @@ class KniArm:
         calibration_id: int,
         stamp: int | None = None,
         should_stop: Callable[[], bool] | None = None,
+        effects: FloatArray | None = None,
     ) -> StoredModel:
         self._files = self.store.write(
-            np.asarray(params, dtype=float), calibration_id, stamp, should_stop
+            np.asarray(params, dtype=float), calibration_id, stamp, should_stop, effects
         )
         return self._files.stored()

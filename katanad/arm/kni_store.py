@@ -3,7 +3,8 @@ model file beside it. The controller itself stores no geometry.
 
 The configuration holds what KNI's own kinematics can use: each motor's ``angleOffset`` (the
 joint's zero) and the segment lengths ``segment1..3`` (a2, a3, d5). The model file holds all 23
-parameters, the stamp and calibration id, and the angleOffsets katanad counts joint angles from
+parameters, the 10 joint effects (``joint_effects``, zero for a geometric model; a file from
+before them has none), the stamp and calibration id, and the angleOffsets katanad counts joint angles from
 (``base_angle_offsets_deg``: the configuration's as katanad first found them). The two together
 reproduce the model exactly, with nothing counted twice:
 
@@ -38,12 +39,14 @@ from katanad.arm.interface import StoredModel
 from katanad.drivers.errors import ModelWriteError
 from katanad.drivers.kni.config_file import KniConfig, parse_config, rewrite_config
 from katanad.errors import InputError
-from katanad.interchange.params import parse_parameters
+from katanad.interchange.params import EFFECTS_KEY, parse_effects, parse_parameters
 from katanad.kinematics.model import (
     INDEX,
     N_JOINTS,
+    NO_EFFECTS,
     NOMINAL,
     FloatArray,
+    effects_to_mapping,
     parameters_to_mapping,
 )
 
@@ -93,6 +96,7 @@ class KniModel:
 
     config: KniConfig
     params: FloatArray  # (23,)
+    effects: FloatArray  # (10,)
     base_angle_offsets_deg: FloatArray  # (5,)
     stamp: int
     calibration_id: int
@@ -104,6 +108,7 @@ class KniModel:
             {_STORE_KEY: self.stamp},
             {_STORE_KEY: self.calibration_id},
             self.disagreement,
+            self.effects,
         )
 
 
@@ -169,9 +174,9 @@ class KniStore:
             params = np.array(NOMINAL, dtype=float)
             for n, name in SEGMENT_PARAMETERS.items():
                 params[INDEX[name]] = config.segments_mm[n - 1]
-            return KniModel(config, params, file_offsets, 0, 0, None)
+            return KniModel(config, params, np.array(NO_EFFECTS), file_offsets, 0, 0, None)
         doc = self._read_model_doc()
-        params, base = _model_values(doc, str(self.model_path))
+        params, effects, base = _model_values(doc, str(self.model_path))
         disagreement = self._disagreement(config, params, base)
         written = doc.get("configuration", {}).get("sha256")
         if disagreement and written is not None and written != hashlib.sha256(data).hexdigest():
@@ -179,9 +184,8 @@ class KniStore:
                 " (the model file was written for another version of it: a write cut between "
                 "its two renames, or an edit since)"
             )
-        return KniModel(
-            config, params, base, int(doc["stamp"]), int(doc["calibration_id"]), disagreement
-        )
+        stamp, calibration_id = int(doc["stamp"]), int(doc["calibration_id"])
+        return KniModel(config, params, effects, base, stamp, calibration_id, disagreement)
 
     def _read_config_bytes(self) -> bytes:
         try:
@@ -225,14 +229,18 @@ class KniStore:
         calibration_id: int,
         stamp: int | None = None,
         should_stop: Callable[[], bool] | None = None,
+        effects: FloatArray | None = None,
     ) -> KniModel:
-        """Write ``params`` into both files, all or nothing; returns what they hold after."""
+        """Write ``params`` into both files and the joint ``effects`` (None: zero) into the
+        model file, all or nothing; returns what they hold after."""
+        effects = np.array(NO_EFFECTS if effects is None else effects, dtype=float)
         old_bytes = self._read_config_bytes()  # read once: what is rewritten is what was read
         old = self._model_of(old_bytes)
         new_bytes = self.rewritten(old_bytes, params, old.base_angle_offsets_deg)
         doc = {
             "format": MODEL_FORMAT,
             "parameters": parameters_to_mapping(params),
+            EFFECTS_KEY: effects_to_mapping(effects),
             "base_angle_offsets_deg": old.base_angle_offsets_deg.tolist(),
             "stamp": int(time.time()) if stamp is None else int(stamp),
             "calibration_id": int(calibration_id),
@@ -261,7 +269,11 @@ class KniStore:
             raise KniStoreError("stopped before the files were replaced", _UNCHANGED)
         self._commit(config_tmp, model_tmp, old_bytes)
         written = self.read()
-        if written.disagreement is not None or not np.array_equal(written.params, params):
+        if (
+            written.disagreement is not None
+            or not np.array_equal(written.params, params)
+            or not np.array_equal(written.effects, effects)
+        ):
             raise KniStoreError(
                 f"read-back differs: {written.disagreement or 'parameters'}",
                 FileWriteOutcome("unknown", "unknown"),
@@ -299,11 +311,13 @@ class KniStore:
 _UNCHANGED = FileWriteOutcome("old", "old")
 
 
-def _model_values(doc: dict[str, Any], where: str) -> tuple[FloatArray, FloatArray]:
-    """The 23 parameters (as a parameter file's are checked: all named, finite) and the 5
-    base angleOffsets of a model file: a file edited by hand names what is wrong, and a
-    parameter left out is never taken as nominal."""
+def _model_values(doc: dict[str, Any], where: str) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The 23 parameters and the 10 joint effects (as a parameter file's are checked: all
+    named, finite; a model file from before the effects has none: zero) and the 5 base
+    angleOffsets of a model file: a file edited by hand names what is wrong, and a parameter
+    left out is never taken as nominal."""
     params = parse_parameters(doc, where)
+    effects = parse_effects(doc, where)
     offsets = doc.get("base_angle_offsets_deg")
     if not (
         isinstance(offsets, list)
@@ -314,7 +328,7 @@ def _model_values(doc: dict[str, Any], where: str) -> tuple[FloatArray, FloatArr
         )
     ):
         raise InputError(f"{where}: base_angle_offsets_deg: expected {N_JOINTS} finite numbers")
-    return params, np.array(offsets, dtype=float)
+    return params, effects, np.array(offsets, dtype=float)
 
 
 def _temporary(path: Path) -> Path:

@@ -80,6 +80,8 @@ def arm_urdf(params: FloatArray, source: str, config: Path | None = None) -> str
         "Joint values as the ROS katana_driver publishes them for the configuration "
         + (str(config.resolve()) if config else "of a stock Katana 450")
         + ": load it as robot_description.",
-        f"{TARGET_LINK}: the tool point the calibration measured; geometric model only.",
+        f"{TARGET_LINK}: the tool point the calibration measured.",
+        "Geometric model only: the joint compliance and backlash a katanad calibration may "
+        "identify have no place in a URDF and are not in it.",
     )
     return urdf_text(params, joints, header)

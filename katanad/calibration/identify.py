@@ -21,7 +21,6 @@ from katanad.calibration.methods import PaperOptions, solve_lm, solve_per_pose
 from katanad.calibration.problem import (
     BASE_NAMES,
     EXTENDED_NAMES,
-    JOINT_EFFECT_NAMES,
     Measurements,
     extend,
     linearise_extended,
@@ -37,11 +36,13 @@ from katanad.kinematics.forward import (
     zxz_matrix,
 )
 from katanad.kinematics.model import (
+    EFFECT_NAMES,
     N_PARAMETERS,
     NOMINAL,
     PAPER_PARAMETERS,
     PARAMETER_NAMES,
     FloatArray,
+    effects_to_mapping,
     indices_of,
     parameters_to_mapping,
 )
@@ -101,11 +102,17 @@ class CalibrationResult:
         return base
 
     @property
-    def joint_effects(self) -> dict[str, float]:
-        """The identified compliances (deg per N·m) and backlashes (deg); zero when fixed."""
+    def effects(self) -> FloatArray:
+        """The identified joint effects (10,): compliances (deg per N·m), then backlashes
+        (deg); zero where not identified."""
         start = N_PARAMETERS + len(BASE_NAMES)
-        values = self.vector[start : start + len(JOINT_EFFECT_NAMES)]
-        return dict(zip(JOINT_EFFECT_NAMES, map(float, values), strict=True))
+        effects: FloatArray = self.vector[start : start + len(EFFECT_NAMES)]
+        return effects
+
+    @property
+    def joint_effects(self) -> dict[str, float]:
+        """``effects`` by name."""
+        return effects_to_mapping(self.effects)
 
     def to_json(self) -> dict[str, Any]:
         """The ``katanad calibrate --json`` object (docs/ARCHITECTURE.md §4, plus extra keys)."""
@@ -128,7 +135,7 @@ class CalibrationResult:
             "rejected": self.rejected,
             "iterations": self.iterations,
         }
-        effects = [n for n in self.identifiability.identified if n in JOINT_EFFECT_NAMES]
+        effects = [n for n in self.identifiability.identified if n in EFFECT_NAMES]
         if effects:
             report["joint_effects"] = {n: self.joint_effects[n] for n in effects}
         base_identified = [n for n in self.identifiability.identified if n in BASE_NAMES]
@@ -167,7 +174,7 @@ def _candidate_indices(options: Options) -> list[str]:
                 "base-transform identification is available with method lm only"
             )
         names += list(BASE_NAMES)
-    unknown = sorted(set(options.joint_effects) - set(JOINT_EFFECT_NAMES))
+    unknown = sorted(set(options.joint_effects) - set(EFFECT_NAMES))
     if unknown:
         raise IdentificationError(f"unknown joint effect(s): {', '.join(unknown)}")
     if options.joint_effects and options.method != "lm":

@@ -21,13 +21,17 @@ from numpy.typing import NDArray
 
 from katanad.kinematics.forward import DEG, forward_kinematics, linearise
 from katanad.kinematics.gravity import Loads, gravity_torques
-from katanad.kinematics.model import INDEX, N_JOINTS, N_PARAMETERS, PARAMETER_NAMES, FloatArray
+from katanad.kinematics.model import (
+    EFFECT_NAMES,
+    INDEX,
+    N_JOINTS,
+    N_PARAMETERS,
+    PARAMETER_NAMES,
+    FloatArray,
+)
 
 BASE_NAMES: tuple[str, ...] = ("base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz")
-COMPLIANCE_NAMES: tuple[str, ...] = tuple(f"compliance{j}" for j in range(1, N_JOINTS + 1))
-BACKLASH_NAMES: tuple[str, ...] = tuple(f"backlash{j}" for j in range(1, N_JOINTS + 1))
-JOINT_EFFECT_NAMES = COMPLIANCE_NAMES + BACKLASH_NAMES
-EXTENDED_NAMES: tuple[str, ...] = PARAMETER_NAMES + BASE_NAMES + JOINT_EFFECT_NAMES
+EXTENDED_NAMES: tuple[str, ...] = PARAMETER_NAMES + BASE_NAMES + EFFECT_NAMES
 N_EXTENDED = len(EXTENDED_NAMES)
 _BASE = slice(N_PARAMETERS, N_PARAMETERS + len(BASE_NAMES))
 _COMPLIANCE = slice(_BASE.stop, _BASE.stop + N_JOINTS)
@@ -103,7 +107,12 @@ class JointEffectModel:
     @classmethod
     def of(cls, x: FloatArray, loads: Loads) -> JointEffectModel:
         """The joint effects of the identified vector ``x``."""
-        return cls(np.array(x[_COMPLIANCE]), np.array(x[_BACKLASH]), loads)
+        return cls.stored(x[_BASE.stop :], loads)
+
+    @classmethod
+    def stored(cls, effects: FloatArray, loads: Loads) -> JointEffectModel:
+        """The joint effects (10,) of a model (``katanad.kinematics.model.EFFECT_NAMES``)."""
+        return cls(np.array(effects[:N_JOINTS]), np.array(effects[N_JOINTS:]), loads)
 
     def motor_angles(
         self, q_deg: FloatArray, params: FloatArray, approach: FloatArray, iterations: int = 4
@@ -129,7 +138,7 @@ def extend(
         [
             params,
             np.zeros(len(BASE_NAMES)) if base is None else base,
-            np.zeros(len(JOINT_EFFECT_NAMES)) if effects is None else effects,
+            np.zeros(len(EFFECT_NAMES)) if effects is None else effects,
         ],
         axis=-1,
     )

@@ -36,12 +36,13 @@ import numpy as np
 from katanad import payloads
 from katanad.calibration.problem import JointEffectModel
 from katanad.campaign.hardware import Hardware, arrival_directions, move_to_pose, settle
+from katanad.campaign.measurements import plan_loads
 from katanad.campaign.stop import StopRequested
 from katanad.campaign.verify import measure_pose
 from katanad.errors import FaultError, InputError
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.inverse import inverse_kinematics
-from katanad.kinematics.model import NOMINAL, FloatArray
+from katanad.kinematics.model import NOMINAL, ArmModel, FloatArray
 from katanad.metrology.iso9283 import PoseCharacteristics, abc_deg, iso_characteristics
 from katanad.plan import Plan
 from katanad.poses.iso9283 import Cube, largest_cube
@@ -78,9 +79,11 @@ class IsoTest:
     cube: Cube
     pitch_deg: float
     roll_deg: float
-    q_deg: FloatArray  # (5, 5): per pose, the joint angles IK gives with the model
+    q_deg: FloatArray  # (5, 5): per pose, the motor angles commanded (IK, then effects)
     commanded_abc_deg: FloatArray  # (5, 3): the tool orientation the model says they give
     cycles: int
+    #: the model's joint effects, compliance and play, pre-compensated in ``q_deg``
+    compensated: bool = False
 
     @property
     def steps(self) -> list[tuple[int, int]]:
@@ -95,16 +98,16 @@ class IsoTest:
             "plane": self.poses.plane,
             "cube": {"corner_mm": self.cube.corner.tolist(), "side_mm": self.cube.side},
             "orientation": {"pitch_deg": self.pitch_deg, "roll_deg": self.roll_deg},
+            "joint_effects_compensated": self.compensated,
             "poses": {name: result.to_json() for name, result in results.items()},
         }
 
 
-def plan_iso_test(
-    plan: Plan, params: FloatArray, model: str, effects: JointEffectModel | None = None
-) -> IsoTest:
-    """The test of ``plan`` (its cube, ``verification.iso9283_*``) commanded with ``params``
-    (and its joint ``effects``, if it has them: every pose is always approached from the one
-    before it, so each pose's motor angles, compliance and play pre-compensated, are fixed).
+def plan_iso_test(plan: Plan, arm_model: ArmModel, model: str) -> IsoTest:
+    """The test of ``plan`` (its cube, ``verification.iso9283_*``) commanded with ``arm_model``
+    (named ``model``) and its joint effects, if it has them: every pose is always approached
+    from the one before it, so each pose's motor angles, compliance under the plan's loads and
+    play pre-compensated, are fixed.
 
     The poses and the wrist orientation are the test's, not a model's: found with the nominal
     model, so the tests of an old and a new model command the same points the same way. The
@@ -119,6 +122,7 @@ def plan_iso_test(
         pitch, roll = common_orientation(poses.positions_mm, NOMINAL, limits)
     except NoCommonOrientationError as exc:
         raise InputError(f"ISO 9283 on plane {plane}: {exc}") from None
+    params = arm_model.params
     solved = inverse_kinematics(
         poses.positions_mm, pitch, roll, params, margin_deg=limits.joint_margin_deg
     )
@@ -127,11 +131,13 @@ def plan_iso_test(
         raise FaultError(f"ISO 9283: the {model} model cannot reach {missing} inside the limits")
     commanded = abc_deg(forward_kinematics(solved.q, params).rotation)
     q = solved.q
-    if effects is not None:
+    if not arm_model.geometric:
+        effects = JointEffectModel.stored(arm_model.effects, plan_loads(plan))
         before = np.roll(q, 1, axis=0)  # P5 before P1, P1 before P2, ...
         q = effects.motor_angles(q, params, arrival_directions(plan, before, q))
     cycles = plan.verification.iso9283_cycles
-    return IsoTest(model, poses, cube, pitch, roll, q, commanded, cycles)
+    compensated = not arm_model.geometric
+    return IsoTest(model, poses, cube, pitch, roll, q, commanded, cycles, compensated)
 
 
 def attained_records(records: Sequence[dict[str, Any]], model: str) -> list[dict[str, Any]]:

@@ -10,15 +10,19 @@ import numpy as np
 
 from katanad.calibration.identify import CalibrationResult, Options, identify
 from katanad.calibration.problem import (
-    BACKLASH_NAMES,
-    COMPLIANCE_NAMES,
     JointEffects,
     Measurements,
 )
 from katanad.campaign.poses import candidate_names
 from katanad.errors import InputError
 from katanad.kinematics.gravity import KATANA_450_LINKS, Loads, gravity_torques, tool_load
-from katanad.kinematics.model import N_JOINTS, NOMINAL, FloatArray
+from katanad.kinematics.model import (
+    BACKLASH_NAMES,
+    COMPLIANCE_NAMES,
+    N_JOINTS,
+    NOMINAL,
+    FloatArray,
+)
 from katanad.plan import Plan
 from katanad.recording.pose_record import PoseRecord
 from katanad.recording.reader import Recording

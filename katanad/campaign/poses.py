@@ -94,8 +94,10 @@ def plan_poses(plan: Plan, progress: PlanningProgress = _silent) -> PosePlan:
 
     progress(f"ordering {len(q)} poses")
     try:
+        m = plan.motion
+        lead_in = m.final_approach_deg if m.final_approach == "unidirectional" else 0.0
         sequence = sequence_poses(
-            q, plan.motion.profile(), p.min_joint_change_deg, progress=refined
+            q, m.profile(), p.min_joint_change_deg, progress=refined, lead_in_deg=lead_in
         )
     except SequencingError as exc:
         raise InputError(f"poses: {exc}") from None
@@ -120,6 +122,12 @@ def describe(poses: PosePlan) -> str:
     lines.append(
         f"estimated motion time: {s.total_s:.0f} s ordered vs {s.unordered_s:.0f} s as generated "
         f"({s.unordered_violations} steps there left a joint still)"
+        + (
+            f"; the unidirectional final approach's lead-ins add {s.lead_in_s:.0f} s "
+            f"({s.lead_in_s / (s.total_s - s.lead_in_s):.0%})"
+            if s.lead_in_s > 0
+            else ""
+        )
     )
     steps = np.abs(np.diff(poses.q_deg, axis=0))
     if len(steps):

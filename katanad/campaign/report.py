@@ -14,9 +14,15 @@ from katanad.arm.kni_store import CONFIGURATION_PARAMETERS, configuration_only
 from katanad.arm.ros_joints import arm_urdf, kni_configuration_of
 from katanad.calibration.identify import CalibrationResult, pose_errors
 from katanad.calibration.influence import influence
-from katanad.calibration.problem import JOINT_EFFECT_NAMES, Measurements, extend, residuals
+from katanad.calibration.problem import Measurements, extend, residuals
 from katanad.campaign.iso_test import iso9283_file, iso9283_plot
-from katanad.kinematics.model import FloatArray, parameters_to_mapping
+from katanad.kinematics.model import (
+    EFFECT_NAMES,
+    ArmModel,
+    FloatArray,
+    effects_to_mapping,
+    parameters_to_mapping,
+)
 from katanad.plan import Plan
 from katanad.tables import calibration_report
 
@@ -33,7 +39,7 @@ def write_report(
     outcome: Outcome,
     data: Measurements,
     split: tuple[str, ...],
-    before: FloatArray,
+    before: ArmModel,
     arm: Arm,
 ) -> None:
     result = outcome.result
@@ -51,7 +57,8 @@ def write_report(
             None if outcome.write_failure is None else outcome.write_failure.to_json()
         ),
         "write_back_message": outcome.message,
-        "parameters_before": parameters_to_mapping(before),
+        "parameters_before": parameters_to_mapping(before.params),
+        "joint_effects_before": effects_to_mapping(before.effects),
     }
     if outcome.verification is not None:
         doc["verification"] = outcome.verification.to_json()
@@ -72,7 +79,7 @@ def write_report(
         "```",
         calibration_report([result]),
         "```",
-        *_joint_effect_lines(result),
+        *_joint_effect_lines(result, outcome.written),
     ]
     if outcome.verification is not None:
         lines += [
@@ -117,12 +124,18 @@ def write_report(
         + (f" for `{urdf_config}`" if urdf_config else "")
         + ". Load it as `robot_description` (a launch file's "
         f'`<param name="robot_description" textfile="/path/to/{URDF_FILE}"/>`). It is '
-        "kinematic (no meshes) and holds the geometric model only.",
+        "kinematic (no meshes) and holds the geometric model only"
+        + (
+            ": a URDF has no place for the joint compliance and backlash, so a ROS user's "
+            "kinematics is the geometric part of this calibration."
+            if result.effects.any()
+            else "."
+        ),
         "",
         "Plots: `influence.png`, `errors.png`.",
     ]
     (directory / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
-    _plots(directory, data, split, before, result.vector)
+    _plots(directory, data, split, before.params, result.vector)
 
 
 def _write_back_text(outcome: Outcome) -> str:
@@ -201,7 +214,12 @@ def write_iso_report(directory: Path, plan: Plan, outcome: Outcome) -> None:
     lines = [
         f"# ISO 9283 test {outcome.campaign_id}",
         "",
-        f"Robot `{plan.robot}`, the arm's stored model commanded through katanad's IK.",
+        f"Robot `{plan.robot}`, the arm's stored model commanded through katanad's IK"
+        + (
+            " and its joint effects (compliance under the plan's loads, and play)."
+            if _stored_effects(outcome)
+            else "."
+        ),
         *iso9283_lines(outcome.iso9283),
         "",
         "Plot: " + ", ".join(f"`{iso9283_plot(m)}`" for m in outcome.iso9283) + ".",
@@ -209,9 +227,13 @@ def write_iso_report(directory: Path, plan: Plan, outcome: Outcome) -> None:
     (directory / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
-def _joint_effect_lines(result: CalibrationResult) -> list[str]:
+def _stored_effects(outcome: Outcome) -> bool:
+    return any(doc.get("joint_effects_compensated") for doc in outcome.iso9283.values())
+
+
+def _joint_effect_lines(result: CalibrationResult, written: bool) -> list[str]:
     """The identified compliances and backlashes with their standard errors, if any."""
-    identified = [n for n in result.identifiability.identified if n in JOINT_EFFECT_NAMES]
+    identified = [n for n in result.identifiability.identified if n in EFFECT_NAMES]
     if not identified:
         return []
     lines = [
@@ -225,9 +247,21 @@ def _joint_effect_lines(result: CalibrationResult) -> list[str]:
         unit = "deg/(N·m)" if name.startswith("compliance") else "deg"
         error = result.std_errors.get(name, float("nan"))
         lines.append(f"| {name} | {result.joint_effects[name]:.5f} {unit} | {error:.5f} |")
-    held = [n for n in result.identifiability.fixed if n in JOINT_EFFECT_NAMES]
+    held = [n for n in result.identifiability.fixed if n in EFFECT_NAMES]
     if held:
         lines += ["", f"Not observable from these poses (held at 0): {', '.join(held)}."]
+    lines += [
+        "",
+        "Compliances act on the gravity torque of the plan's loads (`calibration.tool_mass_kg`, "
+        "`tool_offset_mm`, `link_masses`); the new model's verification and ISO 9283 test "
+        "command through them"
+        + (
+            ", and they are stored in the arm with the parameters (every later campaign's old "
+            "model and `katanad iso9283` command through them too)."
+            if written
+            else "."
+        ),
+    ]
     return lines
 
 

@@ -30,7 +30,6 @@ import yaml
 
 from katanad import __version__, payloads
 from katanad.arm import Arm, JointState
-from katanad.calibration.problem import JointEffectModel
 from katanad.campaign.approach import Approach
 from katanad.campaign.directory import prepare_directory, segment_path
 from katanad.campaign.hardware import Hardware, connect, move_to_pose, settle
@@ -45,9 +44,7 @@ from katanad.campaign.iso_test import TOPIC as ISO_TOPIC
 from katanad.campaign.lock import RobotLock
 from katanad.campaign.measurements import (
     calibrate,
-    joint_effect_names,
     measurements_from_recording,
-    plan_loads,
 )
 from katanad.campaign.outcome import Outcome, improvement_text
 from katanad.campaign.poses import holdout_split, plan_poses
@@ -70,9 +67,9 @@ from katanad.drivers.tracker import (
     summarise_frames,
 )
 from katanad.errors import REPORTED, InputError
-from katanad.interchange.params import read_parameters, write_parameters
+from katanad.interchange.params import read_model_file, write_parameters
 from katanad.interchange.yaml_input import read_yaml
-from katanad.kinematics.model import FloatArray
+from katanad.kinematics.model import ArmModel, FloatArray
 from katanad.plan import Plan, validate
 from katanad.progress import Throttled
 from katanad.recording.pose_record import PoseRecord
@@ -88,7 +85,7 @@ class Work:
 
     planned: int
     done: int
-    run: Callable[[Hardware, CampaignRecorder, FloatArray, Outcome], None]
+    run: Callable[[Hardware, CampaignRecorder, ArmModel, Outcome], None]
 
 
 class Campaign:
@@ -181,7 +178,7 @@ class Campaign:
         split = holdout_split(self.plan, len(poses.q_deg))
         done = {r.pose_index for r in self._earlier.pose_records()}
 
-        def work(hw: Hardware, rec: CampaignRecorder, before: FloatArray, outcome: Outcome) -> None:
+        def work(hw: Hardware, rec: CampaignRecorder, before: ArmModel, outcome: Outcome) -> None:
             self._event(rec, "started", f"{len(poses.q_deg)} poses, {len(done)} already measured")
             self._acquire(hw, rec, poses.q_deg, split, done, outcome)
             outcome.status = "calibrating"
@@ -195,7 +192,7 @@ class Campaign:
         steps = 5 * self.plan.verification.iso9283_cycles
         done = len(attained_records(self._earlier.topic(ISO_TOPIC), STORED))
 
-        def work(hw: Hardware, rec: CampaignRecorder, stored: FloatArray, outcome: Outcome) -> None:
+        def work(hw: Hardware, rec: CampaignRecorder, stored: ArmModel, outcome: Outcome) -> None:
             self._event(rec, "started", f"ISO 9283 test: {steps} poses, {done} already measured")
             self._iso9283(hw, rec, STORED, stored, outcome)
             write_iso_report(self.directory, self.plan, outcome)
@@ -341,13 +338,13 @@ class Campaign:
         return None
 
     def _finish(
-        self, hw: Hardware, rec: CampaignRecorder, before: FloatArray, outcome: Outcome
+        self, hw: Hardware, rec: CampaignRecorder, before: ArmModel, outcome: Outcome
     ) -> None:
         """Calibrate from every recorded pose, write back per plan, verify, report."""
         rec.flush()
         recording = read_recording(*sorted(self.directory.glob("campaign-*.mcap")))
         data, labels = measurements_from_recording(recording, self.plan)
-        result = outcome.result = calibrate(self.plan, data, labels, before)
+        result = outcome.result = calibrate(self.plan, data, labels, before.params)
         report = result.to_json()
         rec.write("/calibration/result", report)
         self.telemetry.publish("calibration/result", report)
@@ -357,11 +354,6 @@ class Campaign:
 
         if self.plan.verification.iso9283:  # the arm as it was, before anything is written
             self._iso9283(hw, rec, "old", before, outcome)
-        # The identified joint effects, commanded through by the new model's verification and
-        # ISO 9283 test (the arm's store holds the geometry only).
-        new_effects = None
-        if joint_effect_names(self.plan):
-            new_effects = JointEffectModel.of(result.vector, plan_loads(self.plan))
         model = write_back(
             hw.arm,
             self.plan,
@@ -381,11 +373,10 @@ class Campaign:
             v = self.plan.verification
             targets = verification_targets(v.count, v.seed, self.plan)
             models = {"new": model, "old": before}
-            effects = {"new": new_effects} if new_effects else {}
-            outcome.verification = verify(hw, targets, models, self.plan, rec, self.stop, effects)
+            outcome.verification = verify(hw, targets, models, self.plan, rec, self.stop)
             self._event(rec, "verified", outcome.verification.summary())
         if self.plan.verification.iso9283:
-            self._iso9283(hw, rec, "new", model, outcome, new_effects)
+            self._iso9283(hw, rec, "new", model, outcome)
         write_report(self.directory, self.plan, outcome, data, labels, before, hw.arm)
         self._event(rec, "finished", f"report: {self.directory / 'report.md'}")
 
@@ -394,12 +385,12 @@ class Campaign:
         hw: Hardware,
         rec: CampaignRecorder,
         model: str,
-        params: FloatArray,
+        arm_model: ArmModel,
         outcome: Outcome,
-        effects: JointEffectModel | None = None,
     ) -> None:
-        """The ISO 9283 test commanded with ``params``, resumed where an earlier run left it."""
-        test = plan_iso_test(self.plan, params, model, effects)
+        """The ISO 9283 test commanded with ``arm_model``, resumed where an earlier run left
+        it."""
+        test = plan_iso_test(self.plan, arm_model, model)
         rec.flush()
         done = len(attained_records(self._recorded(ISO_TOPIC), model))
         total = len(test.steps)
@@ -424,9 +415,9 @@ class Campaign:
         segments = sorted(self.directory.glob("campaign-*.mcap"))
         return read_recording(*segments) if segments else Recording([])
 
-    def _read_model(self, arm: Arm, rec: CampaignRecorder) -> FloatArray:
+    def _read_model(self, arm: Arm, rec: CampaignRecorder) -> ArmModel:
         stored = arm.read_model()
-        rec.write("/arm/parameters", payloads.arm_parameters("read", stored.params, stored))
+        rec.write("/arm/parameters", payloads.arm_parameters("read", stored))
         mixed = stored.mixed()
         if mixed:  # a write cut short (this campaign's, if resumed, or another one's)
             self._event(
@@ -440,11 +431,10 @@ class Campaign:
         if backup.exists():
             # Resumed: "before" is what the arm held when the campaign began, not what an
             # earlier run of it may have written back since.
-            return read_parameters(backup)
-        write_parameters(
-            backup, stored.params, {"campaign": self.campaign_id, "read": "before the campaign"}
-        )
-        return stored.params
+            return ArmModel(*read_model_file(backup))
+        source = {"campaign": self.campaign_id, "read": "before the campaign"}
+        write_parameters(backup, stored.params, source, stored.effects)
+        return ArmModel(stored.params, stored.effects)
 
     def _hold(self, arm: Arm) -> None:
         """Quick-stop again, in case the fault came from outside the driver's moves."""

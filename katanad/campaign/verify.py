@@ -13,6 +13,7 @@ import numpy as np
 
 from katanad.calibration.problem import JointEffectModel
 from katanad.campaign.hardware import Hardware, arrival_directions, move_to_pose, settle
+from katanad.campaign.measurements import plan_loads
 from katanad.campaign.stop import StopRequested
 from katanad.drivers.tracker import (
     InsufficientFramesError,
@@ -22,7 +23,7 @@ from katanad.drivers.tracker import (
 )
 from katanad.errors import FaultError
 from katanad.kinematics.inverse import inverse_kinematics
-from katanad.kinematics.model import FloatArray
+from katanad.kinematics.model import ArmModel, FloatArray
 from katanad.payloads import verification_pose
 from katanad.plan import Plan, SamplingPlan
 from katanad.poses.iso9283 import cube_poses, largest_cube
@@ -106,26 +107,30 @@ def verification_targets(count: int, seed: int, plan: Plan) -> Targets:
 def verify(
     hw: Hardware,
     targets: Targets,
-    models: dict[str, FloatArray],
+    models: Mapping[str, ArmModel],
     plan: Plan,
     rec: CampaignRecorder | None = None,
     stop: threading.Event | None = None,
-    effects: Mapping[str, JointEffectModel] | None = None,
 ) -> Verification:
     """Reach every target with each model in turn (same order), measure, return the errors.
 
     Only targets every model can reach inside the joint limits are used, so the comparison is
-    on the same points. A model with joint ``effects`` commands the motor angles that put the
-    joints where IK wants them: its compliance and its play, with the direction each joint
-    arrives from, pre-compensated.
+    on the same points. A model with joint effects commands the motor angles that put the
+    joints where IK wants them: its compliance under the plan's loads and its play, with the
+    direction each joint arrives from, pre-compensated.
     """
     margin = plan.poses.joint_margin_deg
     solved = {
         name: inverse_kinematics(
-            targets.position_mm, targets.pitch_deg, targets.roll_deg, params, margin_deg=margin
+            targets.position_mm,
+            targets.pitch_deg,
+            targets.roll_deg,
+            model.params,
+            margin_deg=margin,
         )
-        for name, params in models.items()
+        for name, model in models.items()
     }
+    loads = plan_loads(plan)
     reachable = np.logical_and.reduce([r.ok for r in solved.values()])
     if not reachable.any():
         raise FaultError("verification: no target is reachable with every model")
@@ -135,14 +140,15 @@ def verify(
     errors: dict[str, FloatArray] = {}
     for name, result in solved.items():
         err: list[float] = []
-        effect = (effects or {}).get(name)
+        model = models[name]
+        effect = None if model.geometric else JointEffectModel.stored(model.effects, loads)
         here = hw.arm.read_positions().q_deg
         for i in indices:
             if stop is not None and stop.is_set():
                 raise StopRequested
             q = result.q[i]
             if effect is not None:
-                q = effect.motor_angles(q, models[name], arrival_directions(plan, here, q))[0]
+                q = effect.motor_angles(q, model.params, arrival_directions(plan, here, q))[0]
             here = q
             move_to_pose(hw.arm, q, plan)
             state = settle(hw.arm, plan, stop)

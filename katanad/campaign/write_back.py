@@ -1,5 +1,10 @@
 """A campaign's write-back: the calibrated model into the arm per the plan, all or nothing,
-nothing implausible, never twice; what happened recorded and told as campaign events."""
+nothing implausible, never twice; what happened recorded and told as campaign events.
+
+The model written is the one identified: the 23 parameters and the joint effects the plan's
+``calibration.model`` identifies, zero for those it does not (a geometric calibration's
+parameters absorb what the effects do on average, so effects an earlier calibration stored no
+longer belong with them and are cleared)."""
 
 from __future__ import annotations
 
@@ -7,13 +12,22 @@ import zlib
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
+
 from katanad import payloads
 from katanad.arm import Arm
 from katanad.campaign.outcome import Outcome, improvement
 from katanad.drivers.errors import ArmFaultError, ModelWriteError
 from katanad.errors import InputError
 from katanad.interchange.params import check_writable
-from katanad.kinematics.model import FloatArray, parameters_from_mapping, parameters_to_mapping
+from katanad.kinematics.model import (
+    EFFECT_NAMES,
+    NO_EFFECTS,
+    ArmModel,
+    effects_to_mapping,
+    parameters_from_mapping,
+    parameters_to_mapping,
+)
 from katanad.plan import Plan
 from katanad.recording.writer import CampaignRecorder
 
@@ -24,29 +38,38 @@ def write_back(
     campaign_id: str,
     earlier_parameters: list[dict[str, Any]],
     rec: CampaignRecorder,
-    before: FloatArray,
+    before: ArmModel,
     outcome: Outcome,
     event: Callable[[str, str], None],
     report: Callable[[], None],
-) -> FloatArray:
+) -> ArmModel:
     """Write the calibrated model back per the plan (all or nothing, read back); returns
-    the model the arm holds for verification. ``report`` writes what is known when the bus
-    is gone after a failed write."""
+    the model to verify as the new one (what the arm holds, once written). ``report`` writes
+    what is known when the bus is gone after a failed write."""
     result = outcome.result
     assert result is not None
-    model = result.parameters
+    model = ArmModel(result.parameters, result.effects)
     mode = plan.write_back.mode
     gain = improvement(result)
     written_before = [m for m in earlier_parameters if m.get("action") == "write"]
     if mode == "apply" and written_before:
         # The same poses give the same result: an earlier run of this campaign wrote it.
-        model = parameters_from_mapping(written_before[-1]["parameters"])
+        model = _recorded_model(written_before[-1])
         outcome.written = True
         event("written", "parameters already written by an earlier run")
     elif mode == "apply" and gain >= plan.write_back.min_improvement:
         try:  # the same gate as `katanad params write`: nothing implausible reaches the arm
-            check_writable(result.parameters, "write-back of the calibrated parameters")
-            stored = arm.write_model(result.parameters, zlib.crc32(campaign_id.encode()))
+            where = "write-back of the calibrated parameters"
+            check_writable(model.params, where, model.effects)
+            if not model.geometric and not arm.model.effects_supported:
+                raise InputError(
+                    f"{where}: refused, nothing written: the calibration identified joint "
+                    "effects and the arm's nodes have no place for them (firmware without "
+                    "object 0x2103); calibrate with calibration.model: geometric to write back"
+                )
+            stored = arm.write_model(
+                model.params, zlib.crc32(campaign_id.encode()), effects=model.effects
+            )
         except InputError as exc:
             outcome.message = str(exc)
             event("not-written", outcome.message)
@@ -62,10 +85,10 @@ def write_back(
                 # end as the bus fault it is (resumable: a resumed campaign writes back again).
                 report()
                 raise exc from None
-            rec.write("/arm/parameters", payloads.arm_parameters("read", kept.params, kept))
+            rec.write("/arm/parameters", payloads.arm_parameters("read", kept))
         else:
-            rec.write("/arm/parameters", payloads.arm_parameters("write", stored.params, stored))
-            model = stored.params
+            rec.write("/arm/parameters", payloads.arm_parameters("write", stored))
+            model = ArmModel(stored.params, stored.effects)
             outcome.written = True
             event("written", "parameters written, verified and stored in the arm")
     elif mode == "apply":
@@ -74,9 +97,20 @@ def write_back(
             f"held-out improvement {gain:.0%} is below the plan's minimum",
         )
     elif mode == "dry-run":
-        diff = {n: v for n, v in parameters_to_mapping(result.parameters - before).items() if v}
+        diff = {n: v for n, v in parameters_to_mapping(model.params - before.params).items() if v}
+        diff |= {n: v for n, v in effects_to_mapping(model.effects - before.effects).items() if v}
         event(
             "dry-run",
             "would write: " + ", ".join(f"{n} {v:+.5f}" for n, v in diff.items()),
         )
     return model
+
+
+def _recorded_model(message: dict[str, Any]) -> ArmModel:
+    """The model an ``/arm/parameters`` message records (joint effects zero in recordings
+    made before the arm stored them)."""
+    effects = message.get("joint_effects")
+    return ArmModel(
+        parameters_from_mapping(message["parameters"]),
+        NO_EFFECTS if effects is None else np.array([effects[n] for n in EFFECT_NAMES]),
+    )

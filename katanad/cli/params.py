@@ -1,4 +1,7 @@
-"""``katanad params read|write|restore``: the kinematic model stored in the arm's nodes.
+"""``katanad params read|write|restore``: the kinematic model stored in the arm's nodes: the
+23 parameters and, where a calibration identified them, the joint effects (a parameter file's
+``joint_effects`` section; a file without one is a geometric model, and writing it clears the
+effects the arm held).
 
 The bus is the one a plan names (``--plan``), opened through the arm backends; no command here
 enables a drive (reading and writing the model needs none). ``write`` and ``restore`` use the
@@ -33,8 +36,8 @@ from katanad.campaign.hardware import arm_settings
 from katanad.campaign.lock import RobotLock
 from katanad.drivers.errors import ModelWriteError
 from katanad.errors import EXIT_FAULT, EXIT_OK, InputError
-from katanad.interchange.params import check_writable, read_parameters, write_parameters
-from katanad.kinematics.model import PARAMETER_NAMES
+from katanad.interchange.params import check_writable, read_model_file, write_parameters
+from katanad.kinematics.model import EFFECT_NAMES, PARAMETER_NAMES
 from katanad.plan import Plan, load_plan
 
 
@@ -77,7 +80,7 @@ def _read(args: argparse.Namespace, plan: Plan) -> int:
     mixed = model.mixed()
     if args.out is not None:
         source = {"read_from": plan.robot} | ({"mixed": mixed} if mixed else {})
-        write_parameters(args.out, model.params, source)
+        write_parameters(args.out, model.params, source, model.effects)
         print(f"written to {args.out}")
     if mixed:
         print(
@@ -91,8 +94,8 @@ def _read(args: argparse.Namespace, plan: Plan) -> int:
 
 
 def _write(args: argparse.Namespace, plan: Plan) -> int:
-    params = read_parameters(args.file)
-    check_writable(params, str(args.file))
+    params, effects = read_model_file(args.file)
+    check_writable(params, str(args.file), effects)
     command = f"katanad params {args.action}"
     received: list[int] = []
     with (
@@ -102,10 +105,19 @@ def _write(args: argparse.Namespace, plan: Plan) -> int:
     ):
         # Nothing goes to stdout before the write: a reader gone early (`| head`) must not end
         # the command before it wrote, with exit 0.
+        if effects.any() and not arm.model.effects_supported:
+            raise InputError(
+                f"{args.file}: refused, nothing written: it has joint effects and "
+                f"{plan.robot}'s nodes have no place for them (firmware without object "
+                "0x2103); write a geometric model (a file without joint_effects)"
+            )
         backup = _save_backup(args.file, arm.model, plan.robot)
         try:
             model = arm.write_model(
-                params, zlib.crc32(args.file.read_bytes()), should_stop=lambda: bool(received)
+                params,
+                zlib.crc32(args.file.read_bytes()),
+                should_stop=lambda: bool(received),
+                effects=effects,
             )
         except ModelWriteError as exc:
             why = f"{signal.Signals(received[0]).name}: " if received else ""
@@ -150,7 +162,9 @@ def _save_backup(file: Path, model: StoredModel, robot: str) -> Path:
     source = {"read_from": robot, "before_writing": str(file)}
     mixed = model.mixed()
     try:
-        write_parameters(backup, model.params, source | ({"mixed": mixed} if mixed else {}))
+        write_parameters(
+            backup, model.params, source | ({"mixed": mixed} if mixed else {}), model.effects
+        )
     except InputError as exc:
         raise InputError(
             f"{exc}; the arm's current set is saved there before it is overwritten: nothing written"
@@ -167,6 +181,14 @@ def _where_kept(plan: Plan) -> str:
 def _print_model(model: StoredModel) -> None:
     for name, value in zip(PARAMETER_NAMES, model.params, strict=True):
         print(f"{name:<8}{value:>14.6f}")
+    if model.effects.any():
+        for name, value in zip(EFFECT_NAMES, model.effects, strict=True):
+            unit = "deg/N·m" if name.startswith("compliance") else "deg"
+            print(f"{name:<12}{value:>10.6f} {unit}")
+    elif model.effects_supported:
+        print("joint effects: none (a geometric model)")
+    else:
+        print("joint effects: none (this arm's nodes have no place for them)")
     print(
         f"calibration ids: {sorted(set(model.calibration_ids.values()))}, "
         f"stamps: {sorted(set(model.stamps.values()))}"

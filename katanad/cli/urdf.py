@@ -9,7 +9,7 @@ from pathlib import Path
 
 from katanad.arm.ros_joints import arm_urdf
 from katanad.errors import InputError
-from katanad.interchange.params import read_parameters
+from katanad.interchange.params import read_model_file
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -25,11 +25,16 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    params = read_parameters(args.parameters)
+    params, effects = read_model_file(args.parameters)
     text = arm_urdf(params, f"parameter file {args.parameters.resolve()}", args.kni_config)
     try:
         args.out.write_text(text, encoding="utf-8")
     except OSError as exc:
         raise InputError(f"--out {args.out}: cannot write: {exc.strerror or exc}") from None
     print(f"{args.out}: the URDF of {args.parameters} (joint values as katana_driver publishes)")
+    if effects.any():
+        print(
+            f"{args.out}: geometric only: the file's joint_effects (compliance, backlash) have "
+            "no place in a URDF and are left out"
+        )
     return 0

@@ -8,7 +8,7 @@ offset, added to the commanded joint angle; every other entry is the parameter's
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -109,6 +109,52 @@ PAPER_TABLE2: Mapping[str, float] = {
     "alpha5": 90.03,
     "d6": 200.001,
 }
+
+
+#: The joints' effects beyond geometry a model may carry besides its 23 parameters, one flat
+#: vector of 10 in this order: each joint's compliance (deg per N·m of gravity torque: how far
+#: it gives way) and backlash (deg, the full play of its gear train). All zero: a geometric
+#: model, which is what the paper's method identifies and what a model without them means.
+COMPLIANCE_NAMES: tuple[str, ...] = tuple(f"compliance{j}" for j in range(1, N_JOINTS + 1))
+BACKLASH_NAMES: tuple[str, ...] = tuple(f"backlash{j}" for j in range(1, N_JOINTS + 1))
+EFFECT_NAMES: tuple[str, ...] = COMPLIANCE_NAMES + BACKLASH_NAMES
+N_EFFECTS = len(EFFECT_NAMES)
+NO_EFFECTS: FloatArray = np.zeros(N_EFFECTS)
+NO_EFFECTS.setflags(write=False)
+
+#: The plausibility band of the joint effects: a compliance within +-0.1 deg per N·m (the
+#: Katana 450's joints carry at most a few N·m: a few tenths of a degree) and a backlash within
+#: -0.1 .. 1 deg (a play of hundredths of a degree, identified with its noise; a negative one
+#: beyond the noise, or a whole degree, is a calibration gone wrong). Nothing outside is written.
+PLAUSIBLE_COMPLIANCE = 0.1
+PLAUSIBLE_BACKLASH = (-0.1, 1.0)
+
+
+def effects_to_mapping(effects: FloatArray) -> dict[str, float]:
+    """The joint-effect vector as ``{name: value}`` in ``EFFECT_NAMES`` order."""
+    return {name: float(v) for name, v in zip(EFFECT_NAMES, effects, strict=True)}
+
+
+def implausible_effects(effects: FloatArray) -> list[int]:
+    """Positions of the joint effects outside their plausibility band (a NaN is outside too)."""
+    e = np.asarray(effects, dtype=float)
+    compliance_ok = np.abs(e[:N_JOINTS]) <= PLAUSIBLE_COMPLIANCE
+    low, high = PLAUSIBLE_BACKLASH
+    backlash_ok = (e[N_JOINTS:] >= low) & (e[N_JOINTS:] <= high)
+    return [int(i) for i in np.flatnonzero(~np.concatenate([compliance_ok, backlash_ok]))]
+
+
+@dataclass(frozen=True)
+class ArmModel:
+    """A whole model of an arm: the 23 kinematic parameters and the 10 joint effects (all zero:
+    a geometric model). What a campaign reads from an arm, writes into it and commands it with."""
+
+    params: FloatArray  # (23,)
+    effects: FloatArray = field(default_factory=lambda: NO_EFFECTS)  # (10,)
+
+    @property
+    def geometric(self) -> bool:
+        return not bool(np.any(self.effects))
 
 
 class ParameterError(ValueError):

@@ -6,7 +6,9 @@ unexcited between two measurements. Here each step must change every joint by at
 ``min_change_deg``; among orders that do, a short total move time is sought with a heuristic
 (this is a travelling-salesman path): greedy nearest neighbour from several starts, then 2-opt
 segment reversals that keep every step admissible. A synchronised move lasts as long as its
-slowest joint's trapezoidal profile.
+slowest joint's trapezoidal profile. With a unidirectional final approach every step is two
+moves: to a point ``lead_in_deg`` below the pose on every joint, then the lead-in up to it;
+the order is planned with that cost, and ``PoseOrder.lead_in_s`` says what it adds.
 """
 
 from __future__ import annotations
@@ -40,6 +42,9 @@ class PoseOrder:
     total_s: float  # planned sum of move times
     unordered_s: float  # the same for the poses in the order given
     unordered_violations: int  # steps of the given order that leave some joint (nearly) still
+    #: what a unidirectional approach's lead-ins add to ``total_s`` over moving straight to
+    #: each pose of the same order (0 without them)
+    lead_in_s: float = 0.0
 
 
 def move_time(delta_deg: FloatArray, motion: Motion) -> FloatArray:
@@ -109,16 +114,22 @@ def sequence_poses(
     min_change_deg: float = 2.0,
     starts: int = 8,
     progress: Callable[[int, int], None] | None = None,
+    lead_in_deg: float = 0.0,
 ) -> PoseOrder:
     """An admissible, short measuring order of the poses (N, 5).
 
     Greedy paths from ``starts`` poses (nearest and fewest-exits each) are refined by 2-opt and
     the shortest kept. ``progress(refined, total)`` is called after each path's refinement:
-    ordering 1000 poses takes tens of seconds."""
+    ordering 1000 poses takes tens of seconds. ``lead_in_deg`` > 0: every pose is reached by
+    way of a point that far below it on every joint (a unidirectional final approach)."""
     q = np.asarray(q_deg, dtype=float)
     n = q.shape[0]
     delta = q[None, :, :] - q[:, None, :]
-    cost = move_time(delta, motion)
+    straight = move_time(delta, motion)
+    cost = straight
+    if lead_in_deg > 0:
+        lead_in = float(move_time(np.full(q.shape[-1], lead_in_deg), motion))
+        cost = move_time(delta - lead_in_deg, motion) + lead_in
     admissible = np.all(np.abs(delta) >= min_change_deg, axis=-1)
     constrained = np.where(admissible, cost, np.inf)
     given = np.arange(n, dtype=np.intp)
@@ -143,4 +154,5 @@ def sequence_poses(
         if progress is not None:
             progress(len(improved), len(candidates))
     best = min(improved, key=lambda o: _path_cost(o, constrained))
-    return PoseOrder(best, _path_cost(best, cost), unordered, violations)
+    total = _path_cost(best, cost)
+    return PoseOrder(best, total, unordered, violations, total - _path_cost(best, straight))

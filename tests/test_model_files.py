@@ -1,0 +1,159 @@
+"""A model beyond geometry on disk: parameter files with the joint-effects section (format 2,
+geometric files staying format 1), its checks, and the KNI model file carrying the effects."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from katanad.arm.kni_store import KniStore
+from katanad.errors import InputError
+from katanad.interchange.params import (
+    check_writable,
+    parse_model,
+    read_model_file,
+    read_parameters,
+    write_parameters,
+)
+from katanad.kinematics.model import (
+    EFFECT_NAMES,
+    NO_EFFECTS,
+    PAPER_TABLE2,
+    effects_to_mapping,
+    parameters_from_mapping,
+    parameters_to_mapping,
+)
+from katanad.protocols.katana450 import KNI_CONFIG
+
+CALIBRATED = parameters_from_mapping(PAPER_TABLE2)
+#: compliance1..5 (deg per N·m), backlash1..5 (deg), as a compliance+backlash campaign gives.
+EFFECTS = np.array([0.0, 0.004, 0.006, 0.008, 0.002, 0.03, 0.05, 0.05, 0.04, 0.03])
+
+
+def _document(path: Path) -> dict[str, object]:
+    doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+    assert isinstance(doc, dict)
+    return doc
+
+
+def test_a_model_with_joint_effects_is_written_as_format_2_and_read_back_exactly(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "model.yaml"
+    write_parameters(path, CALIBRATED, {"campaign": "c1"}, EFFECTS)
+    doc = _document(path)
+    assert doc["format"] == "katanad-parameters/2"
+    assert list(doc["joint_effects"]) == list(EFFECT_NAMES)  # type: ignore[call-overload]
+    params, effects = read_model_file(path)
+    np.testing.assert_allclose(params, CALIBRATED, atol=1e-9)
+    np.testing.assert_allclose(effects, EFFECTS, atol=1e-9)
+    # A reader of the geometry alone (URDF, KNI configuration) still reads the parameters.
+    np.testing.assert_allclose(read_parameters(path), CALIBRATED, atol=1e-9)
+
+
+def test_a_geometric_model_stays_format_1_without_the_section(tmp_path: Path) -> None:
+    path = tmp_path / "geometric.yaml"
+    for effects in (None, NO_EFFECTS):
+        write_parameters(path, CALIBRATED, None, effects)
+        doc = _document(path)
+        assert doc["format"] == "katanad-parameters/1" and "joint_effects" not in doc
+        params, read = read_model_file(path)
+        assert not read.any()
+        np.testing.assert_allclose(params, CALIBRATED, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("change", "expected"),
+    [
+        ({"joint_effects": {"compliance1": 0.0}}, "joint_effects: missing compliance2"),
+        ({"joint_effects": {"stiffness2": 1.0}}, "joint_effects: unknown name(s) stiffness2"),
+        ({"joint_effects": [0.0] * 10}, "joint_effects: expected a mapping"),
+        ({"format": "katanad-parameters/1"}, "joint_effects needs format katanad-parameters/2"),
+        ({"format": "katanad-parameters/9"}, "format: 'katanad-parameters/9' is not one"),
+    ],
+)
+def test_a_malformed_effects_section_is_refused_naming_what_is_wrong(
+    change: dict[str, object], expected: str
+) -> None:
+    doc: dict[str, object] = {
+        "format": "katanad-parameters/2",
+        "parameters": parameters_to_mapping(CALIBRATED),
+        "joint_effects": effects_to_mapping(EFFECTS),
+    }
+    with pytest.raises(InputError) as refused:
+        parse_model(doc | change, "model.yaml")
+    assert str(refused.value).startswith("model.yaml: ") and expected in str(refused.value)
+
+
+def test_a_joint_effect_that_is_not_a_number_is_named() -> None:
+    effects = effects_to_mapping(EFFECTS) | {"backlash3": "0.05 deg"}
+    doc = {"parameters": parameters_to_mapping(CALIBRATED), "joint_effects": effects}
+    with pytest.raises(InputError, match=r"joint_effects\.backlash3: expected a number"):
+        parse_model(doc, "model.yaml")
+
+
+def test_implausible_joint_effects_are_refused_naming_each_and_its_band() -> None:
+    check_writable(CALIBRATED, "ok", EFFECTS)  # a real arm's effects pass
+    bad = EFFECTS.copy()
+    bad[EFFECT_NAMES.index("compliance3")] = 0.6  # a unit slip: deg per N·m read as per N·cm
+    bad[EFFECT_NAMES.index("backlash2")] = -0.5  # negative play beyond any noise
+    bad[EFFECT_NAMES.index("backlash4")] = np.nan
+    with pytest.raises(InputError) as refused:
+        check_writable(CALIBRATED, "model.yaml", bad)
+    message = str(refused.value)
+    assert "nothing written" in message
+    for name in ("compliance3", "backlash2", "backlash4"):
+        assert f"joint_effects.{name} = " in message
+    assert "compliance +- 0.1 deg per N·m" in message and "backlash -0.1 .. 1 deg" in message
+
+
+@pytest.fixture
+def store(tmp_path: Path) -> KniStore:
+    config = tmp_path / "arm.cfg"
+    shutil.copyfile(KNI_CONFIG, config)
+    return KniStore(config)
+
+
+def test_the_kni_model_file_carries_the_joint_effects_and_the_configuration_does_not(
+    store: KniStore,
+) -> None:
+    stock = store.config_path.read_bytes()
+    geometric = KniStore(store.config_path.with_name("twin.cfg"))
+    shutil.copyfile(store.config_path, geometric.config_path)
+    written = store.write(CALIBRATED, 7, stamp=1_800_000_000, effects=EFFECTS)
+    geometric.write(CALIBRATED, 7, stamp=1_800_000_000)
+    np.testing.assert_array_equal(written.effects, EFFECTS)
+    np.testing.assert_array_equal(store.read().stored().effects, EFFECTS)
+    doc = json.loads(store.model_path.read_text(encoding="utf-8"))
+    assert doc["joint_effects"] == effects_to_mapping(EFFECTS)
+    # KNI's own kinematics has no joint effects: the configuration is the geometric one's.
+    assert store.config_path.read_bytes() == geometric.config_path.read_bytes() != stock
+    # A later geometric write clears them: the model is always the file's whole model.
+    assert not store.write(CALIBRATED, 8).effects.any()
+    assert not store.read().effects.any()
+
+
+def test_a_kni_model_file_from_before_the_effects_reads_as_a_geometric_model(
+    store: KniStore,
+) -> None:
+    store.write(CALIBRATED, 7, effects=EFFECTS)
+    doc = json.loads(store.model_path.read_text(encoding="utf-8"))
+    del doc["joint_effects"]
+    store.model_path.write_text(json.dumps(doc), encoding="utf-8")
+    model = store.read()
+    assert not model.effects.any() and model.disagreement is None
+    np.testing.assert_array_equal(model.params, CALIBRATED)
+
+
+def test_a_hand_edited_effect_in_the_kni_model_file_is_named(store: KniStore) -> None:
+    store.write(CALIBRATED, 7, effects=EFFECTS)
+    doc = json.loads(store.model_path.read_text(encoding="utf-8"))
+    doc["joint_effects"]["compliance2"] = None
+    store.model_path.write_text(json.dumps(doc), encoding="utf-8")
+    with pytest.raises(InputError, match=r"joint_effects\.compliance2: expected a number"):
+        store.read()
