@@ -259,6 +259,7 @@ def service_status(
             "calibration_id": int(ids[0]) if len(ids) == 1 else None,
             "stamps": {str(n): int(s) for n, s in model.stamps.items()},
             "calibration_ids": {str(n): int(c) for n, c in model.calibration_ids.items()},
+            "joint_effects": bool(model.effects.any()),
         },
         "campaign": campaign,
         "control": {"enabled": control_enabled},

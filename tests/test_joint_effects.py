@@ -108,7 +108,7 @@ def test_compliance_and_backlash_are_found_and_the_held_out_error_falls_to_the_n
     np.testing.assert_allclose(
         [found[f"compliance{j}"] for j in range(2, 6)],
         truth.compliance_deg_per_nm[1:],
-        atol=0.003 if second else 0.002,  # the second arm's joint-5 torque is small
+        atol=0.003,  # joint 5's torque is small: its compliance is the least certain
     )
     # The geometry is recovered as well as on the arm without the effects (the same poses),
     # where the geometric model alone on this arm is pulled away by them.

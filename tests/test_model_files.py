@@ -1,15 +1,20 @@
-"""A model beyond geometry on disk: parameter files with the joint-effects section (format 2,
-geometric files staying format 1), its checks, and the KNI model file carrying the effects."""
+"""A model beyond geometry on disk and in the arm: parameter files with the joint-effects
+section (format 2, geometric files staying format 1), its checks, the KNI model file carrying
+the effects, and `katanad params` moving them between a file and the arm."""
 
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from cli import run_katanad
+from emulator_process import emulator_process
+from model_write import effects_of, socketcand_plan
 
 from katanad.arm.kni_store import KniStore
 from katanad.errors import InputError
@@ -157,3 +162,37 @@ def test_a_hand_edited_effect_in_the_kni_model_file_is_named(store: KniStore) ->
     store.model_path.write_text(json.dumps(doc), encoding="utf-8")
     with pytest.raises(InputError, match=r"joint_effects\.compliance2: expected a number"):
         store.read()
+
+
+def test_params_write_read_and_restore_carry_the_joint_effects_through_the_arm(
+    tmp_path: Path,
+) -> None:
+    """`katanad params` on a CANopen arm in its own process: a format-2 file goes into the
+    joint nodes' 0x2103 with the geometry, `read --out` gives it back, and restoring the
+    backup (a geometric model) clears them in every node."""
+    with emulator_process(tmp_path / "nvm") as emu:
+        plan = socketcand_plan(tmp_path / "plan.yaml", emu.can_port, "katana-effects")
+        model = tmp_path / "model.yaml"
+        write_parameters(model, CALIBRATED, {"campaign": "c1"}, EFFECTS)
+        written = run_katanad("params", "write", str(model), "--plan", str(plan), timeout=60)
+        assert written.returncode == 0, written.stderr
+        assert re.search(r"^backlash3 +0.050000 deg$", written.stdout, re.MULTILINE), written.stdout
+        held = emu.stored()
+        assert {n: held[n][3] for n in range(1, 6)} == effects_of(EFFECTS)
+        assert held[6][3] == ()  # the gripper holds no joint
+
+        read = run_katanad(
+            "params", "read", "--plan", str(plan), "--out", str(tmp_path / "r.yaml"), timeout=60
+        )
+        assert read.returncode == 0, read.stderr
+        params, effects = read_model_file(tmp_path / "r.yaml")
+        np.testing.assert_allclose(effects, EFFECTS, rtol=1e-7)  # REAL32 in the nodes
+        np.testing.assert_allclose(params, CALIBRATED, atol=1e-4)
+
+        (backup,) = tmp_path.glob("model.before-*.yaml")
+        assert _document(backup)["format"] == "katanad-parameters/1"  # a fresh arm: geometric
+        restored = run_katanad("params", "restore", str(backup), "--plan", str(plan), timeout=60)
+        assert restored.returncode == 0, restored.stderr
+        assert "joint effects: none (a geometric model)" in restored.stdout
+        held = emu.stored()
+        assert all(held[n][3] == (0.0, 0.0) for n in range(1, 6))

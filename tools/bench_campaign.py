@@ -132,7 +132,10 @@ def _owner(thread: threading.Thread, hw: Hardware, emulators: Emulators | None) 
         if emulator is not None and owner.bus is emulator._bus:
             return "arm emulator"
         return "katanad: driver threads"
-    if owner is hw.arm._network.notifier:
+    # The CANopen driver's notifier (CanopenArm -> KatanaArm -> NodeLink -> canopen.Network).
+    link = getattr(getattr(hw.arm, "driver", None), "_link", None)
+    network = getattr(link, "_network", None)
+    if network is not None and owner is network.notifier:
         return "katanad: driver threads"
     return "other Python threads"
 
@@ -466,7 +469,7 @@ def campaign_tables(repeat_slow: int) -> tuple[list[Table], dict[str, Any]]:
     wall = Timing(tuple(r.wall_s for r in runs))
     own, apart_own = _katanad_cpu(runs), _katanad_cpu(apart)
     phases = [_phases(r) for r in runs]
-    frames = validate(doc)["sampling"]["frames"]
+    frames = validate(doc).sampling.frames
     overhead = Table(
         f"Campaign overhead: {runs[0].poses}-pose emulator campaign at speed 0 "
         f"(demo plan, {frames} tracker frames per pose, zenoh on)",

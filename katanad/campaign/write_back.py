@@ -61,12 +61,6 @@ def write_back(
         try:  # the same gate as `katanad params write`: nothing implausible reaches the arm
             where = "write-back of the calibrated parameters"
             check_writable(model.params, where, model.effects)
-            if not model.geometric and not arm.model.effects_supported:
-                raise InputError(
-                    f"{where}: refused, nothing written: the calibration identified joint "
-                    "effects and the arm's nodes have no place for them (firmware without "
-                    "object 0x2103); calibrate with calibration.model: geometric to write back"
-                )
             stored = arm.write_model(
                 model.params, zlib.crc32(campaign_id.encode()), effects=model.effects
             )

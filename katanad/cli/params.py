@@ -105,12 +105,6 @@ def _write(args: argparse.Namespace, plan: Plan) -> int:
     ):
         # Nothing goes to stdout before the write: a reader gone early (`| head`) must not end
         # the command before it wrote, with exit 0.
-        if effects.any() and not arm.model.effects_supported:
-            raise InputError(
-                f"{args.file}: refused, nothing written: it has joint effects and "
-                f"{plan.robot}'s nodes have no place for them (firmware without object "
-                "0x2103); write a geometric model (a file without joint_effects)"
-            )
         backup = _save_backup(args.file, arm.model, plan.robot)
         try:
             model = arm.write_model(
