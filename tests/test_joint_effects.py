@@ -117,6 +117,7 @@ def test_compliance_and_backlash_are_found_and_the_held_out_error_falls_to_the_n
     assert _geometry_error_mm_deg(geometric, truth) > 1.5 * without
     report = (tmp_path / "e" / "report.md").read_text(encoding="utf-8")
     assert "## Beyond geometry: joint compliance and backlash" in report
+    assert "Model: compliance+backlash; free final approach" in report
 
 
 def test_on_a_geometric_arm_the_extended_model_finds_no_effects(tmp_path: Path) -> None:
@@ -192,6 +193,8 @@ def test_a_unidirectional_final_approach_lets_the_geometric_model_absorb_the_pla
     assert outcome.status == "done" and outcome.result is not None
     poses = read_recording(*sorted((tmp_path / "u").glob("campaign-*.mcap"))).pose_records()
     assert {p.approach for p in poses} == {(1, 1, 1, 1, 1)}
+    report = (tmp_path / "u" / "report.md").read_text(encoding="utf-8")
+    assert "Model: compliance; unidirectional final approach" in report
     assert outcome.result.validation is not None
     assert outcome.result.validation["after"]["dp"] <= 0.04
 

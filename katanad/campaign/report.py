@@ -76,6 +76,8 @@ def write_report(
         + (f", skipped: {outcome.skipped}" if outcome.skipped else "")
         + f". Write-back: {plan.write_back.mode}, {_write_back_text(outcome)}.",
         "",
+        f"Model: {plan.calibration.model}; {_approach_text(plan)}.",
+        "",
         "```",
         calibration_report([result]),
         "```",
@@ -136,6 +138,16 @@ def write_report(
     ]
     (directory / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     _plots(directory, data, split, before.params, result.vector)
+
+
+def _approach_text(plan: Plan) -> str:
+    m = plan.motion
+    if m.final_approach == "unidirectional":
+        return (
+            f"unidirectional final approach (every joint arrives from {m.final_approach_deg:g} "
+            "deg below each pose, so its play is taken up on the same side everywhere)"
+        )
+    return "free final approach (each joint arrives from wherever it was; its play differs)"
 
 
 def _write_back_text(outcome: Outcome) -> str:
