@@ -219,7 +219,7 @@ def test_motor_angles_invert_the_joint_effects() -> None:
     approach = rng.choice([-1.0, 1.0], (20, 5))
     loads = Loads((*KATANA_450_LINKS, tool_load(0.5)))
     effects = np.array([0.0, 0.004, 0.006, 0.008, 0.0, 0.03, 0.05, 0.05, 0.04, 0.03])
-    model = JointEffectModel.of(extend(NOMINAL, effects=effects), loads)
+    model = JointEffectModel.stored(effects, loads)
     motor = model.motor_angles(q, NOMINAL, approach)
     landed = effective_joints(
         motor,
@@ -227,3 +227,10 @@ def test_motor_angles_invert_the_joint_effects() -> None:
         JointEffects(gravity_torques(motor, NOMINAL, loads), approach),
     )
     np.testing.assert_allclose(landed, q, atol=1e-9)
+    # The bound verification and the ISO test keep inside the limits holds either way round
+    # (the torque at the motor angles differs from that at q by a hair).
+    bound = model.largest_correction_deg(q, NOMINAL)
+    for sign in (1.0, -1.0):
+        moved = np.abs(model.motor_angles(q, NOMINAL, sign * approach) - q)
+        assert np.all(moved <= bound)
+    assert bound[:, 1:].min() > 0.0

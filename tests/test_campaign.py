@@ -123,3 +123,36 @@ def test_a_can_plan_names_its_python_can_bus() -> None:
         500_000,
         {},
     )
+
+
+def test_a_resume_whose_planned_poses_changed_is_refused_before_anything_moves(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A katanad whose pose planning or ordering changed since the campaign began would give
+    its pose indices other poses: resuming would measure some twice and others never."""
+    import dataclasses
+
+    from katanad.campaign import runner
+
+    plan = small_plan(verification={"enabled": False})
+    stop = threading.Event()
+
+    def stop_at_10(progress: dict[str, Any]) -> None:
+        if progress["phase"] == "acquiring" and progress["pose"] == 10:
+            stop.set()
+
+    directory = tmp_path / "c"
+    first = Campaign(plan, directory, stop=stop, progress=stop_at_10, echo=lambda _: None).run()
+    assert first.status == "interrupted" and first.poses_measured == 10
+    planned = runner.plan_poses
+
+    def reordered(*args: Any, **kwargs: Any) -> Any:
+        poses = planned(*args, **kwargs)
+        return dataclasses.replace(poses, q_deg=poses.q_deg[::-1])
+
+    monkeypatch.setattr(runner, "plan_poses", reordered)
+    with pytest.raises(InputError, match=r"pose 0 was measured at .* but this katanad plans"):
+        Campaign.resume(directory, echo=lambda _: None).run()
+    assert [s.name for s in sorted(directory.glob("campaign-*.mcap"))] == ["campaign-001.mcap"]
+    monkeypatch.setattr(runner, "plan_poses", planned)  # the katanad that started it resumes
+    assert Campaign.resume(directory, echo=lambda _: None).run().status == "done"

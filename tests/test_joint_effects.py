@@ -18,6 +18,7 @@ from katanad.campaign.hardware import connect, start_emulators
 from katanad.campaign.runner import Campaign
 from katanad.drivers.tracker import FrameSource, TrackerFrame
 from katanad.emulation.truth import load_truth
+from katanad.interchange.params import read_model_file
 from katanad.kinematics.model import PARAMETER_NAMES
 from katanad.recording.reader import read_recording
 
@@ -251,3 +252,64 @@ def test_the_stored_joint_effects_are_commanded_through_by_later_work_on_the_arm
     assert ap["with"] < 0.5 * ap["without"], ap
     before = yaml.safe_load((tmp_path / "c" / "params-before.yaml").read_text(encoding="utf-8"))
     assert before["format"] == "katanad-parameters/1"  # the arm held a geometric model
+
+
+def test_a_later_geometric_campaign_starts_from_the_whole_stored_model_and_keeps_its_effects(
+    tmp_path: Path,
+) -> None:
+    """The "before" of a campaign on an arm that holds joint effects is its whole model: the
+    backup holds them, the held-out "before" and the old model's verification are the whole
+    model's (commanded through them), and a geometric calibration identifies the geometry with
+    them in the model, so they stay in the arm."""
+    truth = _truth_with_effects(tmp_path)
+
+    def plan(model: str, verified: bool) -> Any:
+        return small_plan(
+            bus={"truth": truth},
+            poses={"count": 118, "seed": 11 if model != "geometric" else 12},
+            calibration={"model": model},
+            write_back={"mode": "apply", "min_improvement": 0.0},
+            verification={"enabled": verified, "count": 20, "seed": 77},
+        )
+
+    first_plan = plan("compliance+backlash", False)
+    with start_emulators(first_plan) as emulators, connect(first_plan, emulators) as hw:
+        first = Campaign(first_plan, tmp_path / "first", echo=lambda _: None).run(hw)
+        assert first.status == "done" and first.written, first.message
+        held = hw.arm.read_model()
+        later = Campaign(plan("geometric", True), tmp_path / "later", echo=lambda _: None).run(hw)
+        assert later.status == "done", later.message
+        kept = hw.arm.read_model()
+    backup = tmp_path / "later" / "params-before.yaml"
+    assert yaml.safe_load(backup.read_text(encoding="utf-8"))["format"] == "katanad-parameters/2"
+    np.testing.assert_allclose(read_model_file(backup)[1], held.effects, rtol=1e-6)
+    assert later.result.validation["before"]["dp"] <= 0.04  # the whole model, not its geometry
+    assert later.verification.mean("old") <= 0.1  # commanded through the stored effects
+    np.testing.assert_array_equal(later.result.effects, held.effects)  # not identified: kept
+    np.testing.assert_array_equal(kept.effects, held.effects)
+
+
+def test_a_campaign_whose_effects_the_arm_cannot_store_is_refused_before_a_pose(
+    tmp_path: Path,
+) -> None:
+    """Nodes whose firmware predates object 0x2103 can hold no joint effects: a plan that would
+    write them back is refused as soon as the model is read, not after every pose."""
+    from katanad.campaign.hardware import Emulators, base_transform, marker_geometry
+    from katanad.drivers.emulator.arm import ArmEmulator
+    from katanad.drivers.emulator.tracker import TrackerEmulator, TrackerEmulatorConfig
+    from katanad.emulation.physics import TruthPhysics
+
+    plan = small_plan(calibration={"model": "compliance+backlash"})
+    config = TrackerEmulatorConfig(geometry=marker_geometry(plan), base=base_transform(plan))
+    channel = f"katanad-old-firmware-{tmp_path.name}"
+    physics = TruthPhysics(load_truth(Path(TRUTH)))
+    with (
+        ArmEmulator(channel, physics, speed=0.0, without_effects=(4,)) as arm,
+        TrackerEmulator(arm, config) as tracker,
+        connect(plan, Emulators(arm, tracker, channel)) as hw,
+    ):
+        outcome = Campaign(plan, tmp_path / "c", echo=lambda _: None).run(hw)
+        assert not hw.arm.read_model().effects_supported
+    assert outcome.status == "failed" and outcome.poses_measured == 0
+    assert "no place for joint effects" in outcome.message and "0x2103" in outcome.message
+    assert "write_back.mode dry-run" in outcome.message

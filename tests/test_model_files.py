@@ -38,6 +38,7 @@ from katanad.protocols.katana450 import KNI_CONFIG
 CALIBRATED = parameters_from_mapping(PAPER_TABLE2)
 #: compliance1..5 (deg per N·m), backlash1..5 (deg), as a compliance+backlash campaign gives.
 EFFECTS = np.array([0.0, 0.004, 0.006, 0.008, 0.002, 0.03, 0.05, 0.05, 0.04, 0.03])
+EFFECTS[1:4] += 1.234567e-10  # digits a rounding to 1e-9 would lose
 
 
 def _document(path: Path) -> dict[str, object]:
@@ -56,7 +57,7 @@ def test_a_model_with_joint_effects_is_written_as_format_2_and_read_back_exactly
     assert list(doc["joint_effects"]) == list(EFFECT_NAMES)  # type: ignore[call-overload]
     params, effects = read_model_file(path)
     np.testing.assert_allclose(params, CALIBRATED, atol=1e-9)
-    np.testing.assert_allclose(effects, EFFECTS, atol=1e-9)
+    np.testing.assert_array_equal(effects, EFFECTS)  # unrounded: as the arm's REAL32 held them
     # A reader of the geometry alone (URDF, KNI configuration) still reads the parameters.
     np.testing.assert_allclose(read_parameters(path), CALIBRATED, atol=1e-9)
 
@@ -135,12 +136,15 @@ def test_the_kni_model_file_carries_the_joint_effects_and_the_configuration_does
     np.testing.assert_array_equal(written.effects, EFFECTS)
     np.testing.assert_array_equal(store.read().stored().effects, EFFECTS)
     doc = json.loads(store.model_path.read_text(encoding="utf-8"))
+    assert doc["format"] == "katanad-kni-model/2"
     assert doc["joint_effects"] == effects_to_mapping(EFFECTS)
     # KNI's own kinematics has no joint effects: the configuration is the geometric one's.
     assert store.config_path.read_bytes() == geometric.config_path.read_bytes() != stock
     # A later geometric write clears them: the model is always the file's whole model.
     assert not store.write(CALIBRATED, 8).effects.any()
     assert not store.read().effects.any()
+    doc = json.loads(store.model_path.read_text(encoding="utf-8"))
+    assert doc["format"] == "katanad-kni-model/1" and "joint_effects" not in doc
 
 
 def test_a_kni_model_file_from_before_the_effects_reads_as_a_geometric_model(
@@ -148,6 +152,10 @@ def test_a_kni_model_file_from_before_the_effects_reads_as_a_geometric_model(
 ) -> None:
     store.write(CALIBRATED, 7, effects=EFFECTS)
     doc = json.loads(store.model_path.read_text(encoding="utf-8"))
+    doc["format"] = "katanad-kni-model/1"  # as every katanad before them wrote it
+    store.model_path.write_text(json.dumps(doc), encoding="utf-8")
+    with pytest.raises(InputError, match="joint_effects needs format 'katanad-kni-model/2'"):
+        store.read()
     del doc["joint_effects"]
     store.model_path.write_text(json.dumps(doc), encoding="utf-8")
     model = store.read()
@@ -189,10 +197,17 @@ def test_params_write_read_and_restore_carry_the_joint_effects_through_the_arm(
         np.testing.assert_allclose(effects, EFFECTS, rtol=1e-7)  # REAL32 in the nodes
         np.testing.assert_allclose(params, CALIBRATED, atol=1e-4)
 
-        (backup,) = tmp_path.glob("model.before-*.yaml")
-        assert _document(backup)["format"] == "katanad-parameters/1"  # a fresh arm: geometric
+        (first,) = tmp_path.glob("model.before-*.yaml")
+        assert _document(first)["format"] == "katanad-parameters/1"  # a fresh arm: geometric
+        # A geometric file clears them, says so, and its backup holds them.
+        cleared = run_katanad("params", "write", str(first), "--plan", str(plan), timeout=60)
+        assert cleared.returncode == 0, cleared.stderr
+        assert "joint effects: none (a geometric model)" in cleared.stdout
+        assert "the arm's joint effects were cleared" in cleared.stdout
+        assert all(emu.stored()[n][3] == (0.0, 0.0) for n in range(1, 6))
+        (backup,) = tmp_path.glob("model.before-*.before-*.yaml")
+        assert _document(backup)["format"] == "katanad-parameters/2"
         restored = run_katanad("params", "restore", str(backup), "--plan", str(plan), timeout=60)
         assert restored.returncode == 0, restored.stderr
-        assert "joint effects: none (a geometric model)" in restored.stdout
         held = emu.stored()
-        assert all(held[n][3] == (0.0, 0.0) for n in range(1, 6))
+        assert {n: held[n][3] for n in range(1, 6)} == effects_of(EFFECTS)

@@ -235,3 +235,24 @@ def test_the_motion_time_estimate_counts_the_unidirectional_lead_ins() -> None:
     assert s.lead_in_s > 0.5 * 39 * one_lead_in
     assert s.total_s > free.total_s
     assert f"lead-ins add {s.lead_in_s:.0f} s" in describe(poses)
+
+
+def test_a_pose_is_commandable_only_if_compensation_and_lead_in_stay_inside_the_limits() -> None:
+    from katanad.campaign.hardware import commandable
+    from katanad.kinematics.model import JOINT_LIMITS
+
+    plan = validate(
+        {
+            "motion": {"final_approach": "unidirectional", "final_approach_deg": 1.5},
+            "poses": {"joint_margin_deg": 2},
+        }
+    )
+    near_low = np.array([JOINT_LIMITS[:, 0] + 2.0])  # on the margin: the lead-in fits
+    near_high = np.array([JOINT_LIMITS[:, 1] - 2.0])
+    assert commandable(plan, near_low)[0] and commandable(plan, near_high)[0]
+    slack = np.array([0.0, 0.0, 0.6, 0.0, 0.0])  # joint 3 compensated by up to 0.6 deg
+    assert not commandable(plan, near_low, slack)[0]  # 2 - 1.5 - 0.6 below the limit
+    assert commandable(plan, near_high, slack)[0]
+    assert not commandable(plan, near_high, slack * 4)[0]
+    free = validate({"poses": {"joint_margin_deg": 2}})
+    assert commandable(free, near_low, slack)[0]  # no lead-in

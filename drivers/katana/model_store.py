@@ -28,7 +28,7 @@ from .link import NodeLink
 #: Values in a joint node's 0x2103 record: compliance (deg per N·m), backlash (deg).
 EFFECT_SLOTS = 2
 #: The effects of a purely geometric model, and what a node without 0x2103 reads as.
-NO_EFFECTS: tuple[float, float] = (0.0, 0.0)
+NO_EFFECT_VALUES: tuple[float, float] = (0.0, 0.0)
 #: SDO abort code of an object the node does not have (CiA 301).
 _ABORT_NO_OBJECT = 0x06020000
 
@@ -102,7 +102,7 @@ def as_effects(effects: Mapping[int, Sequence[float]] | None) -> dict[int, tuple
     a joint node missing (or the gripper given), a pair of the wrong length, or a value a REAL32
     cannot hold."""
     if effects is None:
-        return dict.fromkeys(JOINT_NODES, NO_EFFECTS)
+        return dict.fromkeys(JOINT_NODES, NO_EFFECT_VALUES)
     if sorted(effects) != list(JOINT_NODES):
         raise ValueError(
             f"joint effects are one pair per joint node {list(JOINT_NODES)}, got {sorted(effects)}"
@@ -149,7 +149,7 @@ class ModelStore:
             if exc.code != _ABORT_NO_OBJECT:
                 raise
             self._without_effects.add(node_id)
-            return NO_EFFECTS
+            return NO_EFFECT_VALUES
         self._without_effects.discard(node_id)
         return compliance, float(sdo[od.JOINT_EFFECTS][2].raw)
 
@@ -173,7 +173,7 @@ class ModelStore:
         known to lack 0x2103 is sent no effects (zero is what it reads as). While the record or
         the effects are incomplete the stamp reads ``WRITING_STAMP``."""
         if effects is None:
-            effects = NO_EFFECTS if node_id in JOINT_NODES else ()
+            effects = NO_EFFECT_VALUES if node_id in JOINT_NODES else ()
         changed = [
             (od.LINK_PARAMETERS, sub, value)
             for sub, value in enumerate(record, start=1)
@@ -181,7 +181,7 @@ class ModelStore:
         ]
         was = current.effects if current is not None else None
         if was is None and node_id in self._without_effects:
-            was = NO_EFFECTS
+            was = NO_EFFECT_VALUES
         changed += [
             (od.JOINT_EFFECTS, sub, value)
             for sub, value in enumerate(effects, start=1)
@@ -277,7 +277,7 @@ class ModelStore:
         """A BusError naming the joint nodes without 0x2103 if the model has any non-zero
         effect (they were read just before: nothing has been written yet)."""
         lacking = sorted(self._without_effects)
-        given = [n for n in JOINT_NODES if effects[n] != NO_EFFECTS]
+        given = [n for n in JOINT_NODES if effects[n] != NO_EFFECT_VALUES]
         if lacking and given:
             raise BusError(
                 lacking[0],

@@ -50,7 +50,10 @@ from katanad.kinematics.model import (
     parameters_to_mapping,
 )
 
-MODEL_FORMAT = "katanad-kni-model/1"
+#: The model file's format: version 2 carries the joint effects; a geometric model is written
+#: as version 1, as before them, so an older katanad reads it and none drops effects unseen.
+GEOMETRIC_MODEL_FORMAT = "katanad-kni-model/1"
+MODEL_FORMAT = "katanad-kni-model/2"
 #: The model parameter each configuration segment length is (mm).
 SEGMENT_PARAMETERS = {1: "a2", 2: "a3", 3: "d5"}
 _THETA = np.array([INDEX[f"theta{j}"] for j in range(1, N_JOINTS + 1)])
@@ -201,8 +204,15 @@ class KniStore:
             doc = json.loads(self.model_path.read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise InputError(f"{where}: not a readable katanad model file: {exc}") from None
-        if not isinstance(doc, dict) or doc.get("format") != MODEL_FORMAT:
-            raise InputError(f"{where}: format: expected {MODEL_FORMAT!r}")
+        if not isinstance(doc, dict) or doc.get("format") not in (
+            GEOMETRIC_MODEL_FORMAT,
+            MODEL_FORMAT,
+        ):
+            raise InputError(
+                f"{where}: format: expected {GEOMETRIC_MODEL_FORMAT!r} or {MODEL_FORMAT!r}"
+            )
+        if doc["format"] == GEOMETRIC_MODEL_FORMAT and EFFECTS_KEY in doc:
+            raise InputError(f"{where}: {EFFECTS_KEY} needs format {MODEL_FORMAT!r}")
         for key in ("stamp", "calibration_id"):
             if not isinstance(doc.get(key), int):
                 raise InputError(f"{where}: {key}: expected an integer")
@@ -238,9 +248,8 @@ class KniStore:
         old = self._model_of(old_bytes)
         new_bytes = self.rewritten(old_bytes, params, old.base_angle_offsets_deg)
         doc = {
-            "format": MODEL_FORMAT,
+            "format": MODEL_FORMAT if effects.any() else GEOMETRIC_MODEL_FORMAT,
             "parameters": parameters_to_mapping(params),
-            EFFECTS_KEY: effects_to_mapping(effects),
             "base_angle_offsets_deg": old.base_angle_offsets_deg.tolist(),
             "stamp": int(time.time()) if stamp is None else int(stamp),
             "calibration_id": int(calibration_id),
@@ -249,6 +258,8 @@ class KniStore:
                 "sha256": hashlib.sha256(new_bytes).hexdigest(),
             },
         }
+        if effects.any():
+            doc[EFFECTS_KEY] = effects_to_mapping(effects)
         model_bytes = (json.dumps(doc, indent=2) + "\n").encode()
         config_tmp = _temporary(self.config_path)
         model_tmp = _temporary(self.model_path)

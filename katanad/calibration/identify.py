@@ -81,7 +81,7 @@ class Outlier:
 @dataclass(frozen=True)
 class CalibrationResult:
     method: Method
-    vector: FloatArray  # the 29-vector: 23 kinematic parameters then the base transform
+    vector: FloatArray  # the 39-vector: 23 parameters, the base transform, the joint effects
     identifiability: Identifiability
     std_errors: dict[str, float]
     calibration_poses: int
@@ -246,8 +246,14 @@ def identify(
     validation: Measurements | None = None,
     options: Options | None = None,
     start: FloatArray = NOMINAL,
+    start_effects: FloatArray | None = None,
 ) -> CalibrationResult:
-    """Identify the parameter errors from ``calibration`` poses; check on ``validation``."""
+    """Identify the parameter errors from ``calibration`` poses; check on ``validation``.
+
+    The model before is ``start`` with the joint effects ``start_effects`` (zero if None):
+    the "before" errors are its, the solver starts from it, and what is not identified keeps
+    its value (a geometric calibration of an arm that holds joint effects identifies the
+    geometry with them in the model)."""
     options = options or Options()
     if options.method not in METHODS:
         raise IdentificationError(
@@ -256,7 +262,7 @@ def identify(
     names = _candidate_indices(options)
     if validation is not None:
         _check_reach(validation)
-    x0 = extend(np.asarray(start, dtype=float))
+    x0 = extend(np.asarray(start, dtype=float), effects=start_effects)
     data = calibration
     rejected: list[str] = []
     while True:

@@ -105,14 +105,19 @@ class JointEffectModel:
     loads: Loads
 
     @classmethod
-    def of(cls, x: FloatArray, loads: Loads) -> JointEffectModel:
-        """The joint effects of the identified vector ``x``."""
-        return cls.stored(x[_BASE.stop :], loads)
-
-    @classmethod
     def stored(cls, effects: FloatArray, loads: Loads) -> JointEffectModel:
         """The joint effects (10,) of a model (``katanad.kinematics.model.EFFECT_NAMES``)."""
         return cls(np.array(effects[:N_JOINTS]), np.array(effects[N_JOINTS:]), loads)
+
+    def largest_correction_deg(self, q_deg: FloatArray, params: FloatArray) -> FloatArray:
+        """A bound (N, 5) on how far, either way, ``motor_angles`` moves each joint of ``q_deg``
+        from where it is wanted, whichever direction it arrives from: the sag at ``q_deg`` with
+        a tenth to spare and a thousandth of a degree more (the torque at the motor angles
+        differs from that at ``q_deg`` by a hair), plus half the play."""
+        torque = gravity_torques(np.atleast_2d(q_deg), params, self.loads)
+        sag = np.abs(self.compliance * torque)
+        bound: FloatArray = 1.1 * sag + 1e-3 + 0.5 * np.abs(self.backlash)
+        return bound
 
     def motor_angles(
         self, q_deg: FloatArray, params: FloatArray, approach: FloatArray, iterations: int = 4

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import NDArray
 
 from katanad.arm.backends import arm_for
 from katanad.arm.interface import Arm, JointState
@@ -36,7 +37,7 @@ from katanad.drivers.tracker import (
     NdiClient,
 )
 from katanad.errors import FaultError
-from katanad.kinematics.model import FloatArray
+from katanad.kinematics.model import FloatArray, within_limits
 from katanad.plan import Plan
 
 if TYPE_CHECKING:  # the emulators load only when a plan asks for them
@@ -99,6 +100,25 @@ def arrival_directions(plan: Plan, here: FloatArray, target: FloatArray) -> Floa
     return direction
 
 
+def lead_in_deg(plan: Plan) -> float:
+    """How far below each pose ``move_to_pose`` first goes on every joint (0: straight)."""
+    m = plan.motion
+    return m.final_approach_deg if m.final_approach == "unidirectional" else 0.0
+
+
+def commandable(
+    plan: Plan, q_deg: FloatArray, slack_deg: FloatArray | float = 0.0
+) -> NDArray[np.bool_]:
+    """Per pose (rows of ``q_deg``), whether ``move_to_pose`` can command it inside the joint
+    limits: the pose moved by up to ``slack_deg`` either way (joint-effect compensation), and
+    its unidirectional lead-in below that."""
+    q = np.atleast_2d(q_deg)
+    ok: NDArray[np.bool_] = within_limits(q + slack_deg) & within_limits(
+        q - slack_deg - lead_in_deg(plan)
+    )
+    return ok
+
+
 def move_to_pose(
     arm: Arm,
     q_deg: FloatArray,
@@ -110,9 +130,9 @@ def move_to_pose(
     joint arrives travelling upwards: its play is always taken up on the same side, and the
     geometric model absorbs it (the metrologist's alternative to modelling backlash).
     ``on_move(target)`` is told each target before the arm moves to it."""
-    motion, m = arm_settings(plan), plan.motion
+    motion, lead_in = arm_settings(plan), lead_in_deg(plan)
     q = np.asarray(q_deg, dtype=float)
-    targets = [q - m.final_approach_deg, q] if m.final_approach == "unidirectional" else [q]
+    targets = [q - lead_in, q] if lead_in else [q]
     for target in targets:
         if on_move is not None:
             on_move(target)

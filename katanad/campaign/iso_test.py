@@ -35,7 +35,13 @@ import numpy as np
 
 from katanad import payloads
 from katanad.calibration.problem import JointEffectModel
-from katanad.campaign.hardware import Hardware, arrival_directions, move_to_pose, settle
+from katanad.campaign.hardware import (
+    Hardware,
+    arrival_directions,
+    commandable,
+    move_to_pose,
+    settle,
+)
 from katanad.campaign.measurements import plan_loads
 from katanad.campaign.stop import StopRequested
 from katanad.campaign.verify import measure_pose
@@ -131,12 +137,19 @@ def plan_iso_test(plan: Plan, arm_model: ArmModel, model: str) -> IsoTest:
         raise FaultError(f"ISO 9283: the {model} model cannot reach {missing} inside the limits")
     commanded = abc_deg(forward_kinematics(solved.q, params).rotation)
     q = solved.q
-    if not arm_model.geometric:
+    compensated = not arm_model.geometric
+    if compensated:
         effects = JointEffectModel.stored(arm_model.effects, plan_loads(plan))
         before = np.roll(q, 1, axis=0)  # P5 before P1, P1 before P2, ...
         q = effects.motor_angles(q, params, arrival_directions(plan, before, q))
+    outside = ~commandable(plan, q)
+    if outside.any():  # compensated or led in beyond a limit: the driver would refuse it
+        missing = ", ".join(n for n, out in zip(poses.names, outside, strict=True) if out)
+        raise FaultError(
+            f"ISO 9283: the {model} model's motor angles for {missing} leave the joint limits "
+            "once compensated and led in; raise poses.joint_margin_deg"
+        )
     cycles = plan.verification.iso9283_cycles
-    compensated = not arm_model.geometric
     return IsoTest(model, poses, cube, pitch, roll, q, commanded, cycles, compensated)
 
 

@@ -21,7 +21,7 @@ from katanad.kinematics.model import (
     COMPLIANCE_NAMES,
     N_JOINTS,
     NOMINAL,
-    FloatArray,
+    ArmModel,
 )
 from katanad.plan import Plan
 from katanad.recording.pose_record import PoseRecord
@@ -66,7 +66,7 @@ def measurements_from_recording(
 
 
 def calibrate(
-    plan: Plan, data: Measurements, labels: tuple[str, ...], start: FloatArray
+    plan: Plan, data: Measurements, labels: tuple[str, ...], start: ArmModel
 ) -> CalibrationResult:
     """The plan's identification from the calibration poses, checked on the held-out ones."""
     label = np.array(labels)
@@ -79,7 +79,8 @@ def calibrate(
         reject_outliers=c.reject_outliers,
         joint_effects=joint_effect_names(plan),
     )
-    return identify(calibration, validation if len(validation) else None, options, start=start)
+    held_out = validation if len(validation) else None
+    return identify(calibration, held_out, options, start.params, start.effects)
 
 
 def _effects(records: list[PoseRecord], plan: Plan) -> JointEffects:

@@ -7,7 +7,7 @@ measure.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +23,7 @@ from katanad.plan import Plan
 from katanad.poses.iso9283 import Cube, cube_poses, largest_cube
 from katanad.poses.optimal import detmax
 from katanad.poses.sequence import PoseOrder, SequencingError, sequence_poses
+from katanad.recording.pose_record import PoseRecord
 
 
 @dataclass(frozen=True)
@@ -148,3 +149,37 @@ def holdout_split(plan: Plan, n: int) -> list[str]:
     count = round(plan.calibration.holdout * n)
     held[np.random.default_rng(plan.poses.seed + 7).permutation(n)[:count]] = True
     return ["valid" if h else "calib" for h in held]
+
+
+#: How far a recorded pose may stand from its planned angles: the servo settles within counts
+#: (hundredths of a degree), and consecutive poses differ by degrees on every joint.
+RESUMED_POSE_TOLERANCE_DEG = 0.5
+
+
+def check_resumed_poses(
+    directory: Path, records: Sequence[PoseRecord], planned: FloatArray
+) -> None:
+    """Refuse to resume a campaign whose recorded poses are not the ones its plan now gives (a
+    katanad whose pose planning or ordering changed would measure some poses twice and others
+    never); the message names the first pose that differs."""
+    if not records:
+        return
+    index = np.array([r.pose_index for r in records])
+    inside = index < len(planned)
+    measured = np.array([r.q_deg for r in records])
+    apart = np.full(len(records), np.inf)
+    apart[inside] = np.abs(measured[inside] - planned[index[inside]]).max(axis=1)
+    wrong = np.flatnonzero(apart > RESUMED_POSE_TOLERANCE_DEG)
+    if wrong.size:
+        k = int(wrong[0])
+        there = (
+            f"plans {np.round(planned[index[k]], 2).tolist()} deg there"
+            if inside[k]
+            else f"plans only {len(planned)} poses"
+        )
+        raise InputError(
+            f"{directory}: pose {index[k]} was measured at {np.round(measured[k], 2).tolist()} "
+            f"deg, but this katanad {there}: the plan's poses are not the ones this campaign "
+            "began with (a katanad whose pose planning changed); finish it with the katanad "
+            "that started it, or start a new campaign"
+        )

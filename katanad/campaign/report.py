@@ -137,7 +137,7 @@ def write_report(
         "Plots: `influence.png`, `errors.png`.",
     ]
     (directory / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
-    _plots(directory, data, split, before.params, result.vector)
+    _plots(directory, data, split, before, result.vector)
 
 
 def _approach_text(plan: Plan) -> str:
@@ -229,7 +229,7 @@ def write_iso_report(directory: Path, plan: Plan, outcome: Outcome) -> None:
         f"Robot `{plan.robot}`, the arm's stored model commanded through katanad's IK"
         + (
             " and its joint effects (compliance under the plan's loads, and play)."
-            if _stored_effects(outcome)
+            if _iso_compensated(outcome)
             else "."
         ),
         *iso9283_lines(outcome.iso9283),
@@ -239,7 +239,7 @@ def write_iso_report(directory: Path, plan: Plan, outcome: Outcome) -> None:
     (directory / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
-def _stored_effects(outcome: Outcome) -> bool:
+def _iso_compensated(outcome: Outcome) -> bool:
     return any(doc.get("joint_effects_compensated") for doc in outcome.iso9283.values())
 
 
@@ -298,15 +298,15 @@ def _plots(
     directory: Path,
     data: Measurements,
     split: tuple[str, ...],
-    before: FloatArray,
+    before: ArmModel,
     after: FloatArray,
 ) -> None:
     from katanad.plots import plot_influence, plot_pose_errors  # matplotlib: only when drawing
 
-    plot_influence(influence(data.q_deg, before), directory / "influence.png", len(data))
+    plot_influence(influence(data.q_deg, before.params), directory / "influence.png", len(data))
     held = np.array(split) == "valid"
     x = np.arange(len(data))
-    e0 = np.linalg.norm(residuals(data, extend(before)), axis=1)
+    e0 = np.linalg.norm(residuals(data, extend(before.params, effects=before.effects)), axis=1)
     e1 = np.linalg.norm(residuals(data, after), axis=1)
     series = {
         "before": (x, e0),

@@ -44,10 +44,11 @@ from katanad.campaign.iso_test import TOPIC as ISO_TOPIC
 from katanad.campaign.lock import RobotLock
 from katanad.campaign.measurements import (
     calibrate,
+    joint_effect_names,
     measurements_from_recording,
 )
 from katanad.campaign.outcome import Outcome, improvement_text
-from katanad.campaign.poses import holdout_split, plan_poses
+from katanad.campaign.poses import check_resumed_poses, holdout_split, plan_poses
 from katanad.campaign.report import write_iso_report, write_report
 from katanad.campaign.stop import StopRequested
 from katanad.campaign.verify import verification_targets, verify
@@ -177,6 +178,7 @@ class Campaign:
         poses = plan_poses(self.plan, Throttled(self._planning))
         split = holdout_split(self.plan, len(poses.q_deg))
         done = {r.pose_index for r in self._earlier.pose_records()}
+        check_resumed_poses(self.directory, self._earlier.pose_records(), poses.q_deg)
 
         def work(hw: Hardware, rec: CampaignRecorder, before: ArmModel, outcome: Outcome) -> None:
             self._event(rec, "started", f"{len(poses.q_deg)} poses, {len(done)} already measured")
@@ -344,7 +346,7 @@ class Campaign:
         rec.flush()
         recording = read_recording(*sorted(self.directory.glob("campaign-*.mcap")))
         data, labels = measurements_from_recording(recording, self.plan)
-        result = outcome.result = calibrate(self.plan, data, labels, before.params)
+        result = outcome.result = calibrate(self.plan, data, labels, before)
         report = result.to_json()
         rec.write("/calibration/result", report)
         self.telemetry.publish("calibration/result", report)
@@ -418,6 +420,17 @@ class Campaign:
     def _read_model(self, arm: Arm, rec: CampaignRecorder) -> ArmModel:
         stored = arm.read_model()
         rec.write("/arm/parameters", payloads.arm_parameters("read", stored))
+        if (
+            not stored.effects_supported
+            and joint_effect_names(self.plan)
+            and self.plan.write_back.mode == "apply"
+        ):  # found now, before a single pose, not when the write-back is refused at the end
+            raise InputError(
+                f"{self.plan.robot}: the arm's nodes have no place for joint effects (firmware "
+                f"without object 0x2103), so a calibration.model {self.plan.calibration.model} "
+                "cannot be written back; use write_back.mode dry-run, or calibration.model "
+                "geometric"
+            )
         mixed = stored.mixed()
         if mixed:  # a write cut short (this campaign's, if resumed, or another one's)
             self._event(

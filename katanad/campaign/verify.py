@@ -12,7 +12,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from katanad.calibration.problem import JointEffectModel
-from katanad.campaign.hardware import Hardware, arrival_directions, move_to_pose, settle
+from katanad.campaign.hardware import (
+    Hardware,
+    arrival_directions,
+    commandable,
+    move_to_pose,
+    settle,
+)
 from katanad.campaign.measurements import plan_loads
 from katanad.campaign.stop import StopRequested
 from katanad.drivers.tracker import (
@@ -131,7 +137,21 @@ def verify(
         for name, model in models.items()
     }
     loads = plan_loads(plan)
-    reachable = np.logical_and.reduce([r.ok for r in solved.values()])
+    effects = {
+        name: JointEffectModel.stored(model.effects, loads)
+        for name, model in models.items()
+        if not model.geometric
+    }
+
+    def slack(name: str, q: FloatArray) -> FloatArray | float:
+        effect = effects.get(name)
+        return 0.0 if effect is None else effect.largest_correction_deg(q, models[name].params)
+
+    # Reachable with every model, and commandable once compensated (either way a joint may
+    # arrive) and led in: a target the driver would refuse half-way is never started.
+    reachable = np.logical_and.reduce(
+        [r.ok & commandable(plan, r.q, slack(name, r.q)) for name, r in solved.items()]
+    )
     if not reachable.any():
         raise FaultError("verification: no target is reachable with every model")
     first = next(iter(solved.values())).q[reachable]
@@ -141,7 +161,7 @@ def verify(
     for name, result in solved.items():
         err: list[float] = []
         model = models[name]
-        effect = None if model.geometric else JointEffectModel.stored(model.effects, loads)
+        effect = effects.get(name)
         here = hw.arm.read_positions().q_deg
         for i in indices:
             if stop is not None and stop.is_set():

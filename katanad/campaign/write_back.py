@@ -1,10 +1,10 @@
 """A campaign's write-back: the calibrated model into the arm per the plan, all or nothing,
 nothing implausible, never twice; what happened recorded and told as campaign events.
 
-The model written is the one identified: the 23 parameters and the joint effects the plan's
-``calibration.model`` identifies, zero for those it does not (a geometric calibration's
-parameters absorb what the effects do on average, so effects an earlier calibration stored no
-longer belong with them and are cleared)."""
+The model written is the one identified: the 23 parameters and the joint effects, those the
+plan's ``calibration.model`` identifies as identified and the others as the arm held them (the
+calibration starts from the arm's whole model, so a geometric calibration of an arm that holds
+joint effects identifies the geometry with them in the model, and they stay)."""
 
 from __future__ import annotations
 

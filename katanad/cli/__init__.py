@@ -10,7 +10,9 @@ from __future__ import annotations
 import argparse
 import os
 import select
+import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from types import ModuleType
 
@@ -43,9 +45,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    try:  # loading every sub-command takes a moment: Ctrl-C in it is no traceback either
+    # Loading every sub-command (numpy, canopen, zenoh) takes a moment. A Ctrl-C then is only
+    # recorded: raised as KeyboardInterrupt it can land in an import's weakref callback, where
+    # the interpreter ignores it, and the campaign asked to stop would start moving the arm.
+    interrupted: list[int] = []
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    if in_main_thread:
+        previous = signal.signal(signal.SIGINT, lambda signum, _frame: interrupted.append(signum))
+    try:
         args = build_parser().parse_args(argv)
-    except KeyboardInterrupt:
+    finally:
+        if in_main_thread:
+            signal.signal(signal.SIGINT, previous)
+    if interrupted:
         print("katanad: interrupted", file=sys.stderr)
         return EXIT_FAULT
     handler: Handler = args.handler

@@ -105,7 +105,8 @@ def _write(args: argparse.Namespace, plan: Plan) -> int:
     ):
         # Nothing goes to stdout before the write: a reader gone early (`| head`) must not end
         # the command before it wrote, with exit 0.
-        backup = _save_backup(args.file, arm.model, plan.robot)
+        held = arm.model
+        backup = _save_backup(args.file, held, plan.robot)
         try:
             model = arm.write_model(
                 params,
@@ -124,6 +125,8 @@ def _write(args: argparse.Namespace, plan: Plan) -> int:
             return EXIT_FAULT
     print(f"{args.action}: {args.file} written, read back and stored {_where_kept(plan)}")
     print(f"the set the arm held before is saved in {backup}")
+    if held.effects.any() and not effects.any():
+        print(f"the arm's joint effects were cleared ({args.file} has none); they are in {backup}")
     if received:
         print(f"{command}: {signal.Signals(received[0]).name} came after the write completed")
     _print_model(model)

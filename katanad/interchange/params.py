@@ -62,7 +62,8 @@ def parameters_document(
     doc["parameters"] = {k: round(v, 9) for k, v in parameters_to_mapping(params).items()}
     if with_effects:
         assert effects is not None
-        doc[EFFECTS_KEY] = {k: round(v, 9) for k, v in effects_to_mapping(effects).items()}
+        # Unrounded: a compliance of 1e-3 rounded to 1e-9 would no longer be the REAL32 stored.
+        doc[EFFECTS_KEY] = effects_to_mapping(effects)
     return doc
 
 
