@@ -211,3 +211,20 @@ def test_params_write_read_and_restore_carry_the_joint_effects_through_the_arm(
         assert restored.returncode == 0, restored.stderr
         held = emu.stored()
         assert {n: held[n][3] for n in range(1, 6)} == effects_of(EFFECTS)
+
+
+def test_the_urdf_and_kni_configuration_of_a_model_with_effects_say_they_hold_its_geometry(
+    tmp_path: Path,
+) -> None:
+    model = tmp_path / "model.yaml"
+    write_parameters(model, CALIBRATED, None, EFFECTS)
+    urdf = run_katanad("urdf", str(model), "--out", str(tmp_path / "k.urdf"), timeout=60)
+    assert urdf.returncode == 0, urdf.stderr
+    assert "geometric only" in urdf.stdout and "left out" in urdf.stdout
+    assert "Geometric model only" in (tmp_path / "k.urdf").read_text(encoding="utf-8")
+    out = tmp_path / "new.cfg"
+    config = run_katanad(
+        "kni-config", str(model), "--base", str(KNI_CONFIG), "--out", str(out), timeout=60
+    )
+    assert config.returncode == 0, config.stderr
+    assert "no place in a KNI configuration" in config.stdout and out.is_file()

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from katanad.arm.kni_store import KniStore
 from katanad.errors import InputError
-from katanad.interchange.params import check_writable, read_parameters
+from katanad.interchange.params import check_writable, read_model_file
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -24,7 +24,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    params = read_parameters(args.parameters)
+    params, effects = read_model_file(args.parameters)
     check_writable(params, str(args.parameters))  # the same gate as anything bound for an arm
     if args.out.resolve() == args.base.resolve():
         raise InputError(f"--out {args.out}: the same file as --base; write a new one")
@@ -37,4 +37,9 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise InputError(f"--out {args.out}: cannot write: {exc.strerror or exc}") from None
     print(f"{args.out}: {args.base} with the joint zeros and segment1..3 of {args.parameters}")
+    if effects.any():
+        print(
+            f"{args.out}: the file's joint_effects (compliance, backlash) have no place in a KNI "
+            "configuration and are left out"
+        )
     return 0
