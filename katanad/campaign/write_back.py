@@ -84,7 +84,8 @@ def write_back(
             rec.write("/arm/parameters", payloads.arm_parameters("write", stored))
             model = ArmModel(stored.params, stored.effects)
             outcome.written = True
-            event("written", "parameters written, verified and stored in the arm")
+            what = "parameters" if model.geometric else "parameters and joint effects"
+            event("written", f"{what} written, verified and stored in the arm")
     elif mode == "apply":
         event(
             "not-written",
