@@ -81,7 +81,7 @@ def frame_bits(dlc: int, extended: bool, remote: bool) -> tuple[int, int]:
     return fixed + data, (stuffed_span + data - 1) // 4
 
 
-class FrameCounter(can.Listener):  # type: ignore[misc]
+class FrameCounter(can.Listener):
     """Counts frames and their bits as they pass on the channel."""
 
     def __init__(self) -> None:
@@ -245,7 +245,7 @@ def run_campaign(
             run.wall_s = time.perf_counter() - start
             run.marks.insert(0, ("start", start, run.marks[0][2] if run.marks else (0, 0, 0)))
         telemetry.close()
-        session.close()
+        session.close()  # type: ignore[no-untyped-call]
     run.status, run.poses, run.message = outcome.status, outcome.poses_measured, outcome.message
     return run
 
@@ -270,7 +270,7 @@ def serve_emulators(doc: dict[str, Any]) -> None:
     from katanad.drivers.emulator.socketcand import SocketcandServer
     from katanad.drivers.emulator.tracker import TrackerEmulatorConfig, frame_rate_for
     from katanad.emulation.physics import TruthPhysics
-    from katanad.emulation.truth import load_truth
+    from katanad.emulation.truth import emulator_truth
 
     plan = validate(doc)
     channel = f"katanad-bench-{os.getpid()}"
@@ -278,7 +278,7 @@ def serve_emulators(doc: dict[str, Any]) -> None:
         rate_hz=frame_rate_for(0.0), geometry=marker_geometry(plan), base=base_transform(plan)
     )
     with (
-        ArmEmulator(channel, TruthPhysics(load_truth(plan.bus.truth)), speed=0.0) as arm,
+        ArmEmulator(channel, TruthPhysics(emulator_truth(plan.bus.truth)), speed=0.0) as arm,
         SocketcandServer(channel) as server,
         TrackerEmulator(arm, config) as tracker,
     ):
@@ -350,7 +350,7 @@ PARTS = (
 
 def _cumulative(stats: pstats.Stats, suffix: str, name: str) -> float:
     table: dict[tuple[str, int, str], tuple[Any, ...]] = stats.stats  # type: ignore[attr-defined]
-    return sum(v[3] for (f, _, n), v in table.items() if n == name and f.endswith(suffix))
+    return float(sum(v[3] for (f, _, n), v in table.items() if n == name and f.endswith(suffix)))
 
 
 #: Calls that only wait (for a reply, a lock, a timer): not hot spots of katanad's own code.

@@ -7,6 +7,7 @@ its time grows linearly with the rows (it was quadratic: 20 000 rows took 5.7 s,
 from __future__ import annotations
 
 import tempfile
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +38,7 @@ def csv_read_table(repeat: int) -> tuple[Table, dict[str, Any]]:
         for rows in CSV_ROWS:
             path = Path(tmp) / f"poses-{rows}.csv"
             write_measurements(path, _measurements(rows))
-            timing = measure(lambda path=path: read_measurements(path), repeat)
+            timing = measure(partial(read_measurements, path), repeat)
             table.add(
                 f"{rows:,}".replace(",", " "),
                 f"{path.stat().st_size / 2**20:.1f}",

@@ -31,6 +31,7 @@ import tempfile
 import time
 import tracemalloc
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -66,8 +67,8 @@ def fk_table(repeat: int, rng: np.random.Generator) -> tuple[Table, dict[str, An
         q = rng.uniform(JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1], (n, 5))
         timings = measure_interleaved(
             {
-                "forward_kinematics": lambda q=q: forward_kinematics(q, params),
-                "general walk (before)": lambda q=q: forward._walk(q, params, False),
+                "forward_kinematics": partial(forward_kinematics, q, params),
+                "general walk (before)": partial(forward._walk, q, params, False),
             },
             repeat,
         )
@@ -203,7 +204,7 @@ def scaling_table(repeat: int) -> tuple[Table, dict[str, Any]]:
         for sets in SCALING_SETS:
             q = np.concatenate([cube_poses(118, seed=seed).q_deg for seed in range(1, sets + 1)])
             data, _ = simulate_measurements(q, truth, np.random.default_rng(sets))
-            timing = measure(lambda data=data: identify(data, options=LM), repeat)
+            timing = measure(partial(identify, data, options=LM), repeat)
             tracemalloc.start()
             identify(data, options=LM)
             peak_mib = tracemalloc.get_traced_memory()[1] / 2**20

@@ -21,6 +21,7 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -221,9 +222,9 @@ def fk_table(
         q = random_configurations(n, rng)
         q_rad = np.radians(q)
         cases: dict[str, Callable[[], object]] = {
-            "katanad forward_kinematics": lambda q=q: forward_kinematics(q)
+            "katanad forward_kinematics": partial(forward_kinematics, q)
         }
-        cases.update({name: (lambda fk=fk, q_rad=q_rad: fk(q_rad)) for name, fk in peers.items()})
+        cases.update({name: partial(fk, q_rad) for name, fk in peers.items()})
         slow = n > 1000
         timings = measure_interleaved(cases, repeat_slow if slow else repeat, warmup=not slow)
         ours = timings["katanad forward_kinematics"]

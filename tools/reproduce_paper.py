@@ -100,12 +100,12 @@ def beyond_geometry(seed: int) -> dict[str, float]:
         sets.append(Measurements(motor, measured, effects=JointEffects(torque, approach)))
     calibration, validation = sets
     effects = {"geometric": (), "compliance+backlash": COMPLIANCE_NAMES[1:] + BACKLASH_NAMES}
-    return {
-        name: identify(calibration, validation, Options(joint_effects=names)).validation["after"][
-            "dp"
-        ]
-        for name, names in effects.items()
-    }
+    held_out = {}
+    for name, names in effects.items():
+        report = identify(calibration, validation, Options(joint_effects=names)).validation
+        assert report is not None  # validation poses were given
+        held_out[name] = float(report["after"]["dp"])
+    return held_out
 
 
 def plot(
@@ -114,7 +114,7 @@ def plot(
     out.mkdir(parents=True, exist_ok=True)
     before = np.linalg.norm(residuals(validation, extend(parameters_from_mapping({}))), axis=1)
     order = np.argsort(before)
-    x = np.arange(len(order))
+    x = np.arange(len(order), dtype=float)
     series = {"before": (x, before[order])}
     series.update(
         {
