@@ -61,7 +61,8 @@ class JointMapping:
         exact = self.encoder_offset + (np.asarray(q_deg, dtype=float) - self.zero_deg) * (
             self.counts_per_deg
         )
-        return np.rint(exact).astype(np.int64)
+        counts: IntArray = np.rint(exact).astype(np.int64)
+        return counts
 
 
 def encoder_range(config: KniConfig) -> IntArray:

@@ -61,7 +61,8 @@ def euler_zxz(rotation: FloatArray) -> FloatArray:
     phi = np.arctan2(r[..., 0, 2], -r[..., 1, 2])
     theta = np.arccos(np.clip(r[..., 2, 2], -1.0, 1.0))
     psi = np.arctan2(r[..., 2, 0], r[..., 2, 1])
-    return np.stack([phi, theta, psi], axis=-1) / DEG
+    angles: FloatArray = np.stack([phi, theta, psi], axis=-1) / DEG
+    return angles
 
 
 def zxz_matrix(angles_deg: FloatArray) -> FloatArray:
