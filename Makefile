@@ -30,7 +30,11 @@ $(AJV): tests/ajv/package.json tests/ajv/package-lock.json
 	npm ci --prefix tests/ajv --ignore-scripts --no-audit --no-fund --prefer-offline --silent
 	touch $(AJV)
 
+# Many tests run katanad as a subprocess. Where PYTHONDONTWRITEBYTECODE is
+# set (as on the lab's CI machines) none of them caches its bytecode, so each would compile
+# katanad from source at start-up (about a third of a second): compile it once, first.
 test: lint $(AJV)
+	$(BIN)/python -m compileall -q katanad drivers protocols
 	$(BIN)/python -m pytest -q
 
 # The benchmarks run in their own environment, with the peer libraries: pybotics 3 pins

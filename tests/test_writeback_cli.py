@@ -167,6 +167,8 @@ def test_sigterm_during_params_write_rolls_back_while_the_bus_lives(
         stderr
     )
     assert "the arm holds the OLD set in every node, in use and stored" in stderr
+    # Rolled back: nothing to restore, so no restore command to run by mistake.
+    assert "params restore" not in stderr and "the arm holds the set it held before" in stderr
     assert observe(emu.can_port) == before[0]  # values, stamps and ids: all as before
     assert emu.stored() == before[1]
 

@@ -25,7 +25,6 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import least_squares
 
 from katanad.calibration.influence import influence
 from katanad.calibration.problem import Measurements, linearise_extended
@@ -64,6 +63,10 @@ def solve_lm(data: Measurements, start: FloatArray, free: Indices) -> tuple[Floa
                 jac[:, :, free].reshape(-1, free.size),
             )
         return cache[key]
+
+    # scipy.optimize takes half a second to import: every katanad command that never
+    # identifies (emulate, params, watch, abort) would pay it at start-up.
+    from scipy.optimize import least_squares
 
     fit = least_squares(
         lambda s: evaluate(s)[0],

@@ -261,7 +261,8 @@ def _joint_effect_lines(result: CalibrationResult, written: bool) -> list[str]:
         lines.append(f"| {name} | {result.joint_effects[name]:.5f} {unit} | {error:.5f} |")
     held = [n for n in result.identifiability.fixed if n in EFFECT_NAMES]
     if held:
-        lines += ["", f"Not observable from these poses (held at 0): {', '.join(held)}."]
+        kept = ", ".join(f"{n} = {result.joint_effects[n]:g}" for n in held)
+        lines += ["", f"Not observable from these poses (kept as the arm had them): {kept}."]
     lines += [
         "",
         "Compliances act on the gravity torque of the plan's loads (`calibration.tool_mass_kg`, "

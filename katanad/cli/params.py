@@ -117,11 +117,17 @@ def _write(args: argparse.Namespace, plan: Plan) -> int:
         except ModelWriteError as exc:
             why = f"{signal.Signals(received[0]).name}: " if received else ""
             print(f"{command}: {why}{exc}", file=sys.stderr)
-            print(
-                f"{command}: to put back the set the arm held before: "
-                f"{restore_command(backup, args.plan)}",
-                file=sys.stderr,
-            )
+            if exc.outcome.unchanged:
+                print(
+                    f"{command}: the arm holds the set it held before, saved in {backup}",
+                    file=sys.stderr,
+                )
+            else:
+                print(
+                    f"{command}: to put back the set the arm held before: "
+                    f"{restore_command(backup, args.plan)}",
+                    file=sys.stderr,
+                )
             return EXIT_FAULT
     print(f"{args.action}: {args.file} written, read back and stored {_where_kept(plan)}")
     print(f"the set the arm held before is saved in {backup}")
