@@ -132,7 +132,8 @@ def test_base_transform_is_identified_alongside(table2_truth: FloatArray) -> Non
     # The tracker's base survey is off by 0.8 mm and 0.1 deg about x.
     base = np.array([0.8, -0.5, 0.3, 0.1, 0.0, 0.0])
     shifted = Measurements(
-        data.q_deg, predict(data.q_deg, extend(table2_truth, base)) + rng.normal(0, 0.01, (118, 3))
+        data.q_deg,
+        predict(data.q_deg, extend(table2_truth, base)).position + rng.normal(0, 0.01, (118, 3)),
     )
     plain = identify(shifted)
     with_base = identify(shifted, options=Options(identify_base=True))

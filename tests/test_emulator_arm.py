@@ -98,6 +98,24 @@ def test_backlash_depends_on_the_approach_direction(make_rig: RigFactory) -> Non
     assert np.all(np.abs(true_shift - read_shift - truth.backlash_deg) <= COUNT_DEG)
 
 
+def test_a_pose_commanded_again_where_it_is_held_keeps_the_play_on_its_side(
+    make_rig: RigFactory,
+) -> None:
+    """A retried pose re-commands the target the servo already holds: the motor moves only
+    within its hold band, which does not carry a gear across its play."""
+    truth = dataclasses.replace(load_truth(CONFIG / "paper-table2.yaml"), backlash=True)
+    rig = make_rig(truth=truth)
+    arm = rig.connect()
+    arm.move_to(TARGET - 5.0)
+    play = []
+    for _ in range(12):  # the first from below, then the same target again and again
+        arm.move_to(TARGET)
+        motor = counts_to_model([rig.emulator.drives[j].physical() for j in co.JOINT_NODES])
+        play.append(rig.true_joint_angles() - motor)
+    np.testing.assert_allclose(play, np.broadcast_to(play[0], (12, 5)), atol=1e-9)
+    np.testing.assert_allclose(np.abs(play[0]), 0.5 * truth.backlash_deg, atol=1e-9)
+
+
 def test_gravity_deflection_scales_with_the_tool_mass(make_rig: RigFactory) -> None:
     # The tool mass alone (links: none): the links' own weight would add a constant.
     base = load_truth(CONFIG / "paper-table2.yaml")

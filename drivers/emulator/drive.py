@@ -124,7 +124,12 @@ class Drive:
         self.segment = Trapezoid(here, target, max(velocity, 1.0), max(accel, 1.0), max(decel, 1.0))
         self.t0 = now
         self.record = MotionRecord(now, self.segment.duration, self.target)
-        if target != here:
+        # A move within the servo's hold band (a pose re-commanded where it is held: both ends
+        # within _HOLD_ERROR_COUNTS of one target) does not carry the gear train across its play
+        # (0.02-0.08 deg on a Katana, 3-20 counts): the play stays on the side the last real
+        # travel took it to. Turning the side on a settling residual's sign would flip it at
+        # random on every retried pose.
+        if abs(target - here) > 2 * _HOLD_ERROR_COUNTS:
             self.direction = math.copysign(1.0, (target - here) / COUNTS_PER_DEG[self.i])
         self.blocked_at = None
         if self.joint in self.faults.collisions:

@@ -24,13 +24,12 @@ from katanad.calibration.problem import (
     Measurements,
     extend,
     linearise_extended,
+    predict,
     residuals,
-    rotation_vector_matrix,
 )
 from katanad.errors import InputError
 from katanad.kinematics.forward import (
     euler_zxz,
-    forward_kinematics,
     rotation_angle,
     wrap_degrees,
     zxz_matrix,
@@ -146,7 +145,8 @@ class CalibrationResult:
 
 def pose_errors(data: Measurements, x: FloatArray) -> dict[str, float]:
     """Mean absolute errors over the poses: |dX| |dY| |dZ| |dP| (mm), and ZXZ angles if measured."""
-    error = residuals(data, x)
+    modelled = predict(data.q_deg, x, data.effects)
+    error = data.position_mm - modelled.position
     out = {
         "dx": float(np.abs(error[:, 0]).mean()),
         "dy": float(np.abs(error[:, 1]).mean()),
@@ -154,14 +154,11 @@ def pose_errors(data: Measurements, x: FloatArray) -> dict[str, float]:
         "dp": float(np.linalg.norm(error, axis=1).mean()),
     }
     if data.orientation_deg is not None:
-        base_rotation, _ = rotation_vector_matrix(x[N_PARAMETERS + 3 : N_PARAMETERS + 6])
-        modelled = (
-            base_rotation @ forward_kinematics(data.joint_angles(x), x[:N_PARAMETERS]).rotation
-        )
-        angle = np.abs(wrap_degrees(data.orientation_deg - euler_zxz(modelled))).mean(axis=0)
+        rotation = modelled.rotation
+        angle = np.abs(wrap_degrees(data.orientation_deg - euler_zxz(rotation))).mean(axis=0)
         out.update({"dphi": float(angle[0]), "dtheta": float(angle[1]), "dpsi": float(angle[2])})
         # ZXZ differences blow up near theta = 0; the rotation angle between the two does not.
-        out["drot"] = float(rotation_angle(zxz_matrix(data.orientation_deg), modelled).mean())
+        out["drot"] = float(rotation_angle(zxz_matrix(data.orientation_deg), rotation).mean())
     return out
 
 

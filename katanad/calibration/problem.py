@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from katanad.kinematics.forward import DEG, forward_kinematics, linearise
+from katanad.kinematics.forward import DEG, ToolPose, forward_kinematics, linearise
 from katanad.kinematics.gravity import Loads, gravity_torques
 from katanad.kinematics.model import (
     EFFECT_NAMES,
@@ -174,15 +174,17 @@ def rotation_vector_matrix(r_deg: FloatArray) -> tuple[FloatArray, FloatArray]:
     return eye + a * k + b * k2, eye + b * k + c * k2
 
 
-def predict(q_deg: FloatArray, x: FloatArray, effects: JointEffects | None = None) -> FloatArray:
-    """Modelled measured positions (N, 3) for the vector ``x`` (shared or one per pose)."""
+def predict(q_deg: FloatArray, x: FloatArray, effects: JointEffects | None = None) -> ToolPose:
+    """Modelled measured tool poses (N) for the vector ``x`` (shared or one per pose): the
+    model's tool poses moved by its base transform into the tracker's robot frame."""
     q = effective_joints(q_deg, x, effects)
-    p = forward_kinematics(q, x[..., :N_PARAMETERS]).position
+    pose = forward_kinematics(q, x[..., :N_PARAMETERS])
     rotation, _ = rotation_vector_matrix(x[..., N_PARAMETERS + 3 : _BASE.stop])
-    moved: FloatArray = (
-        np.einsum("...ij,...j->...i", rotation, p) + x[..., N_PARAMETERS : N_PARAMETERS + 3]
+    position = (
+        np.einsum("...ij,...j->...i", rotation, pose.position)
+        + x[..., N_PARAMETERS : N_PARAMETERS + 3]
     )
-    return moved
+    return ToolPose(position, rotation @ pose.rotation)
 
 
 def linearise_extended(
@@ -217,5 +219,5 @@ def linearise_extended(
 
 def residuals(data: Measurements, x: FloatArray) -> FloatArray:
     """Measured minus modelled positions (N, 3)."""
-    error: FloatArray = data.position_mm - predict(data.q_deg, x, data.effects)
+    error: FloatArray = data.position_mm - predict(data.q_deg, x, data.effects).position
     return error

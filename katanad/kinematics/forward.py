@@ -285,12 +285,18 @@ def linearise(
     rows = 6 if orientation else 3
     jac = np.zeros((n, rows, N_PARAMETERS))
     omega = np.zeros((n, 3, N_PARAMETERS))
-    for index, is_rotation, axis, origin in steps:
-        if is_rotation:
-            jac[:, :3, index] = np.cross(axis, pose.position - origin) * DEG
-            omega[:, :, index] = axis * DEG
-        else:
-            jac[:, :3, index] = axis
+    # All steps' columns at once (axes and origins stacked (N, 3, k)): a rotation about axis u
+    # through o moves the tool point p by u x (p - o) per radian, a translation along u by u.
+    turns = [step for step in steps if step[1]]
+    slides = [step for step in steps if not step[1]]
+    index = [step[0] for step in turns]
+    u = np.stack([step[2] for step in turns], axis=-1)
+    r = pose.position[:, :, None] - np.stack([step[3] for step in turns], axis=-1)
+    jac[:, 0, index] = (u[:, 1] * r[:, 2] - u[:, 2] * r[:, 1]) * DEG
+    jac[:, 1, index] = (u[:, 2] * r[:, 0] - u[:, 0] * r[:, 2]) * DEG
+    jac[:, 2, index] = (u[:, 0] * r[:, 1] - u[:, 1] * r[:, 0]) * DEG
+    omega[:, :, index] = u * DEG
+    jac[:, :3, [step[0] for step in slides]] = np.stack([step[2] for step in slides], axis=-1)
     if orientation:
         jac[:, 3:, :] = _euler_rates(pose.rotation, omega)
     return Linearisation(pose, jac)
