@@ -15,11 +15,12 @@ import yaml
 from campaign_plans import TRUTH, small_plan
 
 from katanad.campaign.hardware import connect, start_emulators
+from katanad.campaign.iso_test import STORED, cycle_arrivals, plan_iso_test
 from katanad.campaign.runner import Campaign
 from katanad.drivers.tracker import FrameSource, TrackerFrame
 from katanad.emulation.truth import load_truth
 from katanad.interchange.params import read_model_file
-from katanad.kinematics.model import PARAMETER_NAMES
+from katanad.kinematics.model import PARAMETER_NAMES, ArmModel
 from katanad.recording.reader import read_recording
 
 
@@ -218,6 +219,51 @@ def test_the_iso9283_test_commands_the_new_model_through_its_joint_effects(
     }
     assert ap["new"] <= 0.06, ap  # compliance and play pre-compensated at every pose
     assert ap["new"] < 0.1 * ap["old"], ap
+
+
+def test_each_joint_arrives_at_each_iso_pose_from_the_side_its_last_real_travel_left() -> None:
+    q = np.zeros((5, 5))
+    q[:, 0] = [10, 20, 15, 30, 5]  # up, up, down, up, down (P5 before P1: 5 -> 10 is up)
+    q[:, 1] = [10, 9.99, 20, 19.98, 0]  # two small steps back, within the servo's settling: kept
+    q[:, 4] = 40  # held still by the test: brought from below by its first move
+    arrivals = cycle_arrivals(small_plan(), q)
+    np.testing.assert_array_equal(arrivals[:, 0], [1, 1, -1, 1, -1])
+    np.testing.assert_array_equal(arrivals[:, 1], [1, 1, 1, 1, -1])
+    np.testing.assert_array_equal(arrivals[:, 4], [1, 1, 1, 1, 1])
+    unidirectional = small_plan(motion={"final_approach": "unidirectional"})
+    np.testing.assert_array_equal(cycle_arrivals(unidirectional, q), np.ones((5, 5)))
+
+
+def test_the_iso9283_test_puts_the_play_of_a_joint_it_holds_still_on_a_known_side(
+    tmp_path: Path,
+) -> None:
+    """The five ISO 9283 poses share one wrist orientation, so the test never moves joint 5
+    (the roll): its play stays where the test's first move leaves it. Whether the arm's earlier
+    work left every joint above or below, the test, commanded through the arm's exact model,
+    lands on the same points (before, the roll's play was wherever that work had left it:
+    the attained points moved by 0.11 mm with it)."""
+    truth_file = _truth_with_effects(tmp_path)
+    truth = load_truth(Path(truth_file))
+    plan = small_plan(bus={"truth": truth_file}, verification={"iso9283_cycles": 10})
+    effects = np.concatenate([truth.compliance_deg_per_nm, truth.backlash_deg])
+    first = plan_iso_test(plan, ArmModel(truth.params, effects), STORED).q_deg[-1]
+    barycentres: dict[float, Any] = {}
+    ap: dict[float, float] = {}
+    with start_emulators(plan) as emulators, connect(plan, emulators) as hw:
+        hw.arm.write_model(truth.params, 7, effects=effects)
+        hw.arm.home()
+        for side in (1.0, -1.0):
+            hw.arm.move_to(first + 3.0 * side)  # where the arm's earlier work left it
+            iso = Campaign(plan, tmp_path / str(side), echo=lambda _: None, iso9283_only=True)
+            test = iso.run(hw).iso9283[STORED]
+            assert test["joint_effects_compensated"]
+            barycentres[side] = np.array([p["barycentre_mm"] for p in test["poses"].values()])
+            ap[side] = float(np.mean([p["AP_mm"] for p in test["poses"].values()]))
+    moved = np.linalg.norm(barycentres[1.0] - barycentres[-1.0], axis=1)
+    # Measured: AP 0.023 / 0.025 mm, the points 0.027 mm apart on average (the servo's
+    # settling over 10 cycles); with the play left where it was, 0.056 / 0.060 and 0.11 mm.
+    assert max(ap.values()) <= 0.04, ap
+    assert moved.mean() <= 0.05, moved
 
 
 def test_the_stored_joint_effects_are_commanded_through_by_later_work_on_the_arm(

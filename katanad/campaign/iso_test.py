@@ -17,6 +17,10 @@ tester in places):
   first cycle the arm moves to P5 (unrecorded), so every pose is always approached from the same
   pose, along the same path: the unidirectional approach the standard's pose tests prescribe. A
   test resumed after a fault first moves to the pose before the next one, for the same reason.
+  That first move comes to its pose from ``motion.final_approach_deg`` away, each joint from the
+  side it arrives from within the cycle, so a joint the test hardly moves (the wrist roll: one
+  orientation for all five poses) has its gear play on a known side, not on whichever side the
+  arm's earlier work left it (``cycle_arrivals``).
 - **Each attained pose** is settled and sampled exactly as a campaign's (``motion.settle_*``,
   ``sampling.*``), then recorded on ``/iso9283/attained``.
 - **Statistics** (``katanad.metrology.iso9283``): AP and RP per pose from the recorded poses.
@@ -35,9 +39,9 @@ import numpy as np
 
 from katanad import payloads
 from katanad.calibration.problem import JointEffectModel
+from katanad.campaign.approach import MIN_TRAVEL_DEG
 from katanad.campaign.hardware import (
     Hardware,
-    arrival_directions,
     commandable,
     move_to_pose,
     settle,
@@ -86,6 +90,9 @@ class IsoTest:
     pitch_deg: float
     roll_deg: float
     q_deg: FloatArray  # (5, 5): per pose, the motor angles commanded (IK, then effects)
+    #: (5, 5): per pose, where the test's first move to it (at the start, or on resume) comes
+    #: from: each joint on the side it arrives from within the cycle
+    approach_deg: FloatArray
     commanded_abc_deg: FloatArray  # (5, 3): the tool orientation the model says they give
     cycles: int
     #: the model's joint effects, compliance and play, pre-compensated in ``q_deg``
@@ -137,12 +144,13 @@ def plan_iso_test(plan: Plan, arm_model: ArmModel, model: str) -> IsoTest:
         raise FaultError(f"ISO 9283: the {model} model cannot reach {missing} inside the limits")
     commanded = abc_deg(forward_kinematics(solved.q, params).rotation)
     q = solved.q
+    arrivals = cycle_arrivals(plan, q)
     compensated = not arm_model.geometric
     if compensated:
         effects = JointEffectModel.stored(arm_model.effects, plan_loads(plan))
-        before = np.roll(q, 1, axis=0)  # P5 before P1, P1 before P2, ...
-        q = effects.motor_angles(q, params, arrival_directions(plan, before, q))
-    outside = ~commandable(plan, q)
+        q = effects.motor_angles(q, params, arrivals)
+    approach = q - plan.motion.final_approach_deg * arrivals
+    outside = ~(commandable(plan, q) & commandable(plan, approach))
     if outside.any():  # compensated or led in beyond a limit: the driver would refuse it
         missing = ", ".join(n for n, out in zip(poses.names, outside, strict=True) if out)
         raise FaultError(
@@ -150,7 +158,32 @@ def plan_iso_test(plan: Plan, arm_model: ArmModel, model: str) -> IsoTest:
             "once compensated and led in; raise poses.joint_margin_deg"
         )
     cycles = plan.verification.iso9283_cycles
-    return IsoTest(model, poses, cube, pitch, roll, q, commanded, cycles, compensated)
+    return IsoTest(model, poses, cube, pitch, roll, q, approach, commanded, cycles, compensated)
+
+
+def cycle_arrivals(plan: Plan, q_deg: FloatArray) -> FloatArray:
+    """The direction (+1, -1) each joint arrives at each pose (rows of ``q_deg``) from in a
+    cycle repeated over and over, each pose from the one before it (the last before the first).
+
+    A joint's play stays where its last real travel put it: a move shorter than
+    ``MIN_TRAVEL_DEG`` (none, for a joint the cycle holds still) keeps the direction of the
+    one before. A joint that never travels further within the cycle arrives from below, as the
+    test's first move brings it (``IsoTest.approach_deg``); with a unidirectional final
+    approach every joint arrives from below everywhere."""
+    q = np.asarray(q_deg, dtype=float)
+    if plan.motion.final_approach == "unidirectional":
+        return np.ones_like(q)
+    travel = q - np.roll(q, 1, axis=0)
+    sign = np.where(np.abs(travel) > MIN_TRAVEL_DEG, np.sign(travel), 0.0)
+    direction = np.ones(q.shape[1])
+    arrivals = np.empty_like(q)
+    # Twice round (five poses each): the second round starts with the first's last travels,
+    # as every cycle but the first does.
+    for _ in range(2):
+        for k, moved in enumerate(sign):
+            direction = np.where(moved != 0.0, moved, direction)
+            arrivals[k] = direction
+    return arrivals
 
 
 def attained_records(records: Sequence[dict[str, Any]], model: str) -> list[dict[str, Any]]:
@@ -176,8 +209,11 @@ def run_iso_test(
     def move(k: int) -> None:
         move_to_pose(hw.arm, test.q_deg[k], plan)
 
-    # The approach: from the pose before the next one (P5 before the first cycle's P1).
-    move(steps[done - 1][1] if done else len(test.poses.names) - 1)
+    # The approach: from the pose before the next one (P5 before the first cycle's P1), reached
+    # with every joint's play on the side the cycle will keep it on.
+    before = steps[done - 1][1] if done else len(test.poses.names) - 1
+    move_to_pose(hw.arm, test.approach_deg[before], plan)
+    move(before)
     for t in range(done, len(steps)):
         if stop is not None and stop.is_set():
             raise StopRequested
