@@ -287,6 +287,11 @@ class CalibrationPlan(Section):
         "katana_description",
         "the arm's own link masses: katana_description's published values, or none",
     )
+    gravity: tuple[float, float, float] = setting(
+        vector(3, 1.0),
+        [0.0, 0.0, -1.0],
+        "the direction of gravity in the arm's base frame, a unit vector (a tilted mounting)",
+    )
 
 
 @dataclass(frozen=True)
@@ -452,6 +457,12 @@ def _cross_checks(plan: Plan, where: str) -> None:
     if not 0.0 <= plan.calibration.holdout < 0.9:
         raise InputError(
             f"{where}: calibration.holdout: expected a fraction in [0, 0.9), got {plan.calibration.holdout}"
+        )
+    gravity = np.asarray(plan.calibration.gravity, dtype=float)
+    if abs(float(np.linalg.norm(gravity)) - 1.0) > 1e-3:
+        raise InputError(
+            f"{where}: calibration.gravity: expected a unit vector (length 1 within 0.001), "
+            f"got {list(plan.calibration.gravity)}, length {float(np.linalg.norm(gravity)):.4g}"
         )
     check_bus(plan.bus, where)
 

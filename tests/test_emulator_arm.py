@@ -57,6 +57,8 @@ def test_shipped_truth_files() -> None:
     [
         ("parameters: {theta9: 1.0}", "theta9"),
         ("backlash: {deg: [1, 2]}", "backlash: deg must list 5"),
+        ("deflection: {gravity: [0, 0, -2]}", "gravity must be a unit vector"),
+        ("deflection: {gravity: [0, -1]}", "deflection: gravity must list 3"),
         ("- just a list", "mapping"),
     ],
 )

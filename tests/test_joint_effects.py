@@ -122,6 +122,29 @@ def test_compliance_and_backlash_are_found_and_the_held_out_error_falls_to_the_n
     assert "Model: compliance+backlash; free final approach" in report
 
 
+def test_on_a_tilted_mounting_joint_1_has_a_compliance_and_it_is_found(tmp_path: Path) -> None:
+    """Mounted 30 deg off the vertical, the arm's base axis is no longer along gravity: joint 1
+    carries a torque, so its compliance is a candidate, and with the plan stating the tilt the
+    extended model finds it as it finds the others."""
+    down = [0.0, 0.5, -float(np.sqrt(0.75))]
+    compliance = [0.005, 0.004, 0.006, 0.008, 0.0]
+    truth_file = _truth_with_effects(
+        tmp_path, {"deflection": {"gravity": down, "compliance_deg_per_nm": compliance}}
+    )
+    plan = small_plan(
+        bus={"truth": truth_file},
+        poses={"count": 118, "seed": 11},
+        calibration={"model": "compliance+backlash", "gravity": down},
+        write_back={"mode": "dry-run"},
+        verification={"enabled": False},
+    )
+    result = Campaign(plan, tmp_path / "t", echo=lambda _: None).run().result
+    assert result is not None and "compliance1" in result.identifiability.identified
+    found = [result.joint_effects[f"compliance{j}"] for j in range(1, 5)]
+    np.testing.assert_allclose(found, compliance[:4], atol=0.002)
+    assert result.validation is not None and result.validation["after"]["dp"] <= 0.04
+
+
 def test_on_a_geometric_arm_the_extended_model_finds_no_effects(tmp_path: Path) -> None:
     result = _campaign(tmp_path, "g", TRUTH, "compliance+backlash").result
     for name, value in result.joint_effects.items():

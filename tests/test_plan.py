@@ -10,6 +10,7 @@ import pytest
 import yaml
 from cli import run_katanad
 
+from katanad.campaign.measurements import plan_loads
 from katanad.campaign.poses import plan_poses
 from katanad.errors import InputError
 from katanad.interchange.csv import read_joint_angles
@@ -203,6 +204,16 @@ def test_a_plan_built_in_code_has_the_values_a_plan_file_gets() -> None:
 
     assert Plan() == validate({})  # defaults checked and normalised, e.g. one velocity per joint
     assert Plan().motion.velocity_deg_s == (30.0,) * 5
+
+
+def test_gravity_is_a_unit_vector_down_unless_the_plan_tilts_it() -> None:
+    assert validate({}).calibration.gravity == (0.0, 0.0, -1.0)
+    tilted = validate({"calibration": {"gravity": [0.0, 0.5, -0.8660254]}})
+    assert plan_loads(tilted).gravity == pytest.approx((0.0, 0.5, -0.8660254), abs=1e-6)
+    with pytest.raises(InputError, match=r"calibration\.gravity: expected a unit vector .* 0\.5"):
+        validate({"calibration": {"gravity": [0.0, 0.0, -0.5]}})
+    with pytest.raises(InputError, match=r"calibration\.gravity: expected a list of 3 numbers"):
+        validate({"calibration": {"gravity": [0.0, 0.0, -9.81]}})
 
 
 def test_a_unidirectional_lead_in_stays_inside_the_joint_margin() -> None:

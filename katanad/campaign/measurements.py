@@ -27,19 +27,31 @@ from katanad.plan import Plan
 from katanad.recording.pose_record import PoseRecord
 from katanad.recording.reader import Recording
 
+#: The horizontal share of gravity (sin of the tilt: about 3 deg) from which joint 1 feels
+#: enough of it for its compliance to be worth identifying.
+TILT_FOR_JOINT_1 = 0.05
+
 
 def plan_loads(plan: Plan) -> Loads:
-    """What gravity pulls on, as the plan says: the tool mass and the arm's own links."""
+    """What gravity pulls on, and which way, as the plan says: the tool mass and the arm's own
+    links, gravity along ``calibration.gravity`` (checked to be a unit vector within 0.001)."""
     c = plan.calibration
     links = KATANA_450_LINKS if c.link_masses == "katana_description" else ()
-    return Loads((*links, tool_load(c.tool_mass_kg, c.tool_offset_mm)))
+    down = np.asarray(c.gravity, dtype=float)
+    gravity = down / np.linalg.norm(down)
+    return Loads(
+        (*links, tool_load(c.tool_mass_kg, c.tool_offset_mm)),
+        (float(gravity[0]), float(gravity[1]), float(gravity[2])),
+    )
 
 
 def joint_effect_names(plan: Plan) -> tuple[str, ...]:
-    """The joint effects the plan's model identifies. Joint 1 turns about the vertical: gravity
-    puts no torque on it, so its compliance is no candidate."""
+    """The joint effects the plan's model identifies. Joint 1 turns about the base's z: with
+    gravity along it, gravity puts no torque on joint 1, so its compliance is a candidate only
+    on a tilted mounting."""
     model = plan.calibration.model
-    compliance = COMPLIANCE_NAMES[1:] if model.startswith("compliance") else ()
+    tilted = bool(np.hypot(*plan.calibration.gravity[:2]) > TILT_FOR_JOINT_1)
+    compliance = COMPLIANCE_NAMES[int(not tilted) :] if model.startswith("compliance") else ()
     return compliance + (BACKLASH_NAMES if model.endswith("backlash") else ())
 
 

@@ -7,14 +7,16 @@ A truth file (config/emulator/*.yaml)::
     serial: 450001                                     # 0x1018:04 base (node id is added)
     backlash:   {enabled: false, deg: [0.03, 0.05, 0.05, 0.04, 0.03]}
     deflection: {enabled: false, tool_mass_kg: 0.5, compliance_deg_per_nm: [0, 0.01, ...],
-                 links: katana_description, tool_offset_mm: [0, 0, 0]}
+                 links: katana_description, tool_offset_mm: [0, 0, 0], gravity: [0, 0, -1]}
     power_on_q_deg: [0, 0, 0, 0, 0]                    # where the arm stands when switched on
 
 Backlash is the full play of each joint: the output lags the motor by half of it against the
 last direction of travel. Deflection is compliance times the gravity torque on each joint
 (``katanad.kinematics.gravity``) of the tool mass, at the tool point plus ``tool_offset_mm`` in
 the tool frame, and of the arm's own links: ``links: katana_description`` (the default) the
-Katana 450's published link masses (``KATANA_450_LINKS``), ``none`` the tool mass alone. Both
+Katana 450's published link masses (``KATANA_450_LINKS``), ``none`` the tool mass alone;
+gravity along ``gravity``, a unit vector in the base frame (straight down unless the arm is
+mounted tilted). Both
 effects perturb the true joint angle, never the encoder reading (``katanad.emulation.physics``
 applies them).
 """
@@ -53,6 +55,10 @@ LINK_SETS: Mapping[str, tuple[PointMass, ...]] = {
 }
 
 
+#: Gravity on an arm mounted upright: along the base's -z.
+DOWN = (0.0, 0.0, -1.0)
+
+
 @dataclass(frozen=True)
 class Truth:
     """What the emulated arm really is. ``params`` is the full 23-vector."""
@@ -68,17 +74,27 @@ class Truth:
     power_on_q_deg: FloatArray = field(default_factory=_zeros)  # homing starts from here
     link_masses: tuple[PointMass, ...] = KATANA_450_LINKS  # the arm's own, besides the tool
     tool_offset_mm: FloatArray = field(default_factory=lambda: np.zeros(3))  # in the tool frame
+    gravity: FloatArray = field(default_factory=lambda: np.array(DOWN))  # base frame, unit
 
     @functools.cached_property
     def gravity_loads(self) -> Loads:
-        """What gravity pulls on when the arm deflects: its links and the tool mass."""
-        return Loads((*self.link_masses, tool_load(self.tool_mass_kg, self.tool_offset_mm)))
+        """What gravity pulls on when the arm deflects, and which way: its links and the tool
+        mass."""
+        g = self.gravity
+        return Loads(
+            (*self.link_masses, tool_load(self.tool_mass_kg, self.tool_offset_mm)),
+            (float(g[0]), float(g[1]), float(g[2])),
+        )
 
 
 def _joint_vector(
-    section: Mapping[str, Any], key: str, where: str, size: int = N_JOINTS
+    section: Mapping[str, Any],
+    key: str,
+    where: str,
+    size: int = N_JOINTS,
+    default: tuple[float, ...] | None = None,
 ) -> FloatArray:
-    values = np.asarray(section.get(key, [0.0] * size), dtype=float)
+    values = np.asarray(section.get(key, default or [0.0] * size), dtype=float)
     if values.shape != (size,):
         raise InputError(f"{where}: {key} must list {size} numbers")
     return values
@@ -118,8 +134,9 @@ def load_truth(path: str | Path) -> Truth:
             power_on_q_deg=_joint_vector(doc, "power_on_q_deg", where),
             link_masses=_link_set(deflection, f"{where}: deflection"),
             tool_offset_mm=_joint_vector(deflection, "tool_offset_mm", f"{where}: deflection", 3),
+            gravity=_joint_vector(deflection, "gravity", f"{where}: deflection", 3, DOWN),
         )
-        _ = truth.gravity_loads  # a negative or non-finite tool mass is refused here
+        _ = truth.gravity_loads  # a negative tool mass, or gravity no unit vector, is refused
         return truth
     except (ParameterError, TypeError, ValueError, AttributeError) as exc:
         raise InputError(f"{where}: {exc}") from exc
