@@ -17,7 +17,6 @@ from campaign_plans import TRUTH, small_plan
 from katanad.campaign.hardware import connect, start_emulators
 from katanad.campaign.iso_test import STORED, cycle_arrivals, plan_iso_test
 from katanad.campaign.runner import Campaign
-from katanad.drivers.tracker import FrameSource, TrackerFrame
 from katanad.emulation.truth import load_truth
 from katanad.interchange.params import read_model_file
 from katanad.kinematics.model import PARAMETER_NAMES, ArmModel
@@ -152,52 +151,35 @@ def test_on_a_geometric_arm_the_extended_model_finds_no_effects(tmp_path: Path) 
             assert abs(value) <= 3 * result.std_errors[name] + 1e-4, (name, value)
 
 
-class _DirectionsAtEachPose:
-    """A tracker that notes the emulator's true last-travel directions whenever a pose is
-    sampled (the first frame of each pose's sampling)."""
-
-    def __init__(self, source: FrameSource, emulators: Any) -> None:
-        self.source, self.emulators = source, emulators
-        self.seen: list[tuple[int, ...]] = []
-
-    def next_frame(self, timeout_s: float) -> TrackerFrame:
-        return self.source.next_frame(timeout_s)
-
-    def discard_pending(self) -> None:
-        self.source.discard_pending()
-        _, directions = self.emulators.arm.motor_state()
-        self.seen.append(tuple(int(d) for d in directions))
-
-
 def test_each_pose_records_the_direction_each_joint_came_from_across_a_resume(
     tmp_path: Path,
 ) -> None:
     plan = small_plan(poses={"count": 30}, verification={"enabled": False})
     stop = threading.Event()
-
-    def stop_at_pose_12(progress: dict[str, Any]) -> None:
-        if progress["phase"] == "acquiring" and progress["pose"] == 12:
-            stop.set()
+    truth: dict[int, tuple[int, ...]] = {}  # per pose, the emulator's own last travels
 
     with start_emulators(plan) as emulators:
-        for run, kwargs in enumerate(({"stop": stop, "progress": stop_at_pose_12}, {})):
+
+        def note(progress: dict[str, Any]) -> None:
+            # Called once a pose is recorded, before the arm moves on (a retried pose is
+            # noted once, after its last attempt): the drives' directions it was measured at.
+            if progress["phase"] == "acquiring" and progress["pose"]:
+                _, directions = emulators.arm.motor_state()
+                truth[progress["pose"] - 1] = tuple(int(d) for d in directions)
+                if progress["pose"] == 12 and not stop.is_set():
+                    stop.set()  # the first run stops here; the resume measures the rest
+
+        for run in range(2):
             with connect(plan, emulators) as hw:
-                tracker = _DirectionsAtEachPose(hw.tracker, emulators)
                 campaign = (
-                    Campaign(plan, tmp_path / "c", echo=lambda _: None, **kwargs)
+                    Campaign(plan, tmp_path / "c", echo=lambda _: None, stop=stop, progress=note)
                     if run == 0
-                    else Campaign.resume(tmp_path / "c", echo=lambda _: None)
+                    else Campaign.resume(tmp_path / "c", echo=lambda _: None, progress=note)
                 )
-                campaign.run(type(hw)(hw.arm, tracker, hw.base))  # type: ignore[arg-type]
-            if run == 0:
-                first = list(tracker.seen)
-            else:
-                second = list(tracker.seen)
+                campaign.run(hw)
     poses = read_recording(*sorted((tmp_path / "c").glob("campaign-*.mcap"))).pose_records()
-    assert len(poses) == 30
-    truth = first[: sum(1 for p in poses if p.pose_index < 12)] + second
-    recorded = [p.approach for p in poses]
-    assert recorded == truth[: len(recorded)]
+    assert len(poses) == 30 and len(truth) == 30
+    assert {p.pose_index: p.approach for p in poses} == truth
 
 
 def test_a_unidirectional_final_approach_lets_the_geometric_model_absorb_the_play(
