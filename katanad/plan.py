@@ -19,6 +19,7 @@ from katanad.calibration.identify import Method
 from katanad.drivers.tracker.sampling import PoseSample, SamplingCriteria
 from katanad.errors import InputError
 from katanad.interchange.yaml_input import read_yaml
+from katanad.kinematics.gravity import gravity_direction
 from katanad.poses.iso9283 import WorkspaceLimits
 from katanad.poses.iso_test_poses import DEFAULT_PLANE
 from katanad.poses.iso_test_poses import PLANES as ISO9283_PLANES
@@ -458,12 +459,10 @@ def _cross_checks(plan: Plan, where: str) -> None:
         raise InputError(
             f"{where}: calibration.holdout: expected a fraction in [0, 0.9), got {plan.calibration.holdout}"
         )
-    gravity = np.asarray(plan.calibration.gravity, dtype=float)
-    if abs(float(np.linalg.norm(gravity)) - 1.0) > 1e-3:
-        raise InputError(
-            f"{where}: calibration.gravity: expected a unit vector (length 1 within 0.001), "
-            f"got {list(plan.calibration.gravity)}, length {float(np.linalg.norm(gravity)):.4g}"
-        )
+    try:
+        gravity_direction(plan.calibration.gravity, "calibration.gravity")
+    except ValueError as exc:
+        raise InputError(f"{where}: {exc}") from None
     check_bus(plan.bus, where)
 
 

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from katanad.arm.coding import counts_to_model
+from katanad.campaign.measurements import plan_loads
 from katanad.drivers.arrays import FloatArray, IntArray
 from katanad.drivers.emulator.arm import ArmEmulator
 from katanad.drivers.emulator.pose_source import ToolPose
@@ -24,6 +25,7 @@ from katanad.emulation.truth import emulator_truth, load_truth
 from katanad.errors import InputError
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import INDEX, NOMINAL, PAPER_TABLE2, parameters_from_mapping
+from katanad.plan import validate
 from katanad.protocols.katana450 import JOINT_EDS
 
 if TYPE_CHECKING:
@@ -57,8 +59,8 @@ def test_shipped_truth_files() -> None:
     [
         ("parameters: {theta9: 1.0}", "theta9"),
         ("backlash: {deg: [1, 2]}", "backlash: deg must list 5"),
-        ("deflection: {gravity: [0, 0, -2]}", "gravity must be a unit vector"),
-        ("deflection: {gravity: [0, -1]}", "deflection: gravity must list 3"),
+        ("deflection: {gravity: [0, 0, -2]}", "deflection: gravity: expected a unit vector"),
+        ("deflection: {gravity: [0, -1]}", "deflection: gravity must be 3 finite numbers"),
         ("- just a list", "mapping"),
     ],
 )
@@ -68,6 +70,18 @@ def test_bad_truth_file_is_named(tmp_path: Path, text: str, message: str) -> Non
     with pytest.raises(InputError, match=message) as info:
         load_truth(path)
     assert str(path) in str(info.value)
+
+
+def test_a_truth_file_states_gravity_as_typed_and_the_plan_the_same_way(tmp_path: Path) -> None:
+    """[0, 0.5, -0.866] is 30 deg of tilt as a person types it: both the truth file and the plan
+    take it (one rule, ``gravity_direction``), as the unit vector it stands for."""
+    path = tmp_path / "truth.yaml"
+    path.write_text("deflection: {gravity: [0, 0.5, -0.866]}")
+    tilted = load_truth(path).gravity_loads.gravity
+    planned = plan_loads(validate({"calibration": {"gravity": [0, 0.5, -0.866]}})).gravity
+    assert tilted == planned
+    assert np.linalg.norm(tilted) == pytest.approx(1.0, abs=1e-12)
+    np.testing.assert_allclose(tilted, [0.0, 0.5, -0.866], atol=1e-4)
 
 
 def test_true_pose_uses_the_truth_and_the_physical_angle(rig: Rig) -> None:

@@ -125,10 +125,11 @@ class Drive:
         self.t0 = now
         self.record = MotionRecord(now, self.segment.duration, self.target)
         # A move within the servo's hold band (a pose re-commanded where it is held: both ends
-        # within _HOLD_ERROR_COUNTS of one target) does not carry the gear train across its play
-        # (0.02-0.08 deg on a Katana, 3-20 counts): the play stays on the side the last real
-        # travel took it to. Turning the side on a settling residual's sign would flip it at
-        # random on every retried pose.
+        # within _HOLD_ERROR_COUNTS of one target) keeps the play on the side the last real
+        # travel took it to: such a move is shorter than the play of every joint in the truth
+        # files (4-21 counts), so a real gear train would not cross it either (a play under 4
+        # counts would be crossed, which this model does not do). Turning the side on a settling
+        # residual's sign would flip it at random on every retried pose.
         if abs(target - here) > 2 * _HOLD_ERROR_COUNTS:
             self.direction = math.copysign(1.0, (target - here) / COUNTS_PER_DEG[self.i])
         self.blocked_at = None

@@ -16,8 +16,10 @@ class Approach:
     """The direction (+1, -1; 0 unknown) of each joint's last travel. ``start`` with where the
     arm stands once connected; ``move`` before each move; ``arrived`` with where it settled."""
 
-    def __init__(self) -> None:
-        self.direction = np.zeros(N_JOINTS, dtype=np.int64)
+    def __init__(self, direction: FloatArray | None = None) -> None:
+        """``direction``: what is known before the first move (unknown, 0, if None)."""
+        start = np.zeros(N_JOINTS) if direction is None else np.asarray(direction)
+        self.direction = start.astype(np.int64)
         self._here: FloatArray | None = None
 
     def start(self, q_deg: FloatArray) -> None:

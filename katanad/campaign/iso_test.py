@@ -39,7 +39,7 @@ import numpy as np
 
 from katanad import payloads
 from katanad.calibration.problem import JointEffectModel
-from katanad.campaign.approach import MIN_TRAVEL_DEG
+from katanad.campaign.approach import Approach
 from katanad.campaign.hardware import (
     Hardware,
     commandable,
@@ -165,24 +165,23 @@ def cycle_arrivals(plan: Plan, q_deg: FloatArray) -> FloatArray:
     """The direction (+1, -1) each joint arrives at each pose (rows of ``q_deg``) from in a
     cycle repeated over and over, each pose from the one before it (the last before the first).
 
-    A joint's play stays where its last real travel put it: a move shorter than
-    ``MIN_TRAVEL_DEG`` (none, for a joint the cycle holds still) keeps the direction of the
-    one before. A joint that never travels further within the cycle arrives from below, as the
-    test's first move brings it (``IsoTest.approach_deg``); with a unidirectional final
-    approach every joint arrives from below everywhere."""
+    Kept as the campaign keeps it (``Approach``): a move too short to carry a joint across its
+    play (none, for a joint the cycle holds still) keeps the direction of the one before. A
+    joint that never travels further within the cycle arrives from below, as the test's first
+    move brings it (``IsoTest.approach_deg``); with a unidirectional final approach every joint
+    arrives from below everywhere."""
     q = np.asarray(q_deg, dtype=float)
     if plan.motion.final_approach == "unidirectional":
         return np.ones_like(q)
-    travel = q - np.roll(q, 1, axis=0)
-    sign = np.where(np.abs(travel) > MIN_TRAVEL_DEG, np.sign(travel), 0.0)
-    direction = np.ones(q.shape[1])
+    approach = Approach(direction=np.ones(q.shape[1]))
+    approach.start(q[-1])  # P5 before P1
     arrivals = np.empty_like(q)
     # Twice round (five poses each): the second round starts with the first's last travels,
     # as every cycle but the first does.
     for _ in range(2):
-        for k, moved in enumerate(sign):
-            direction = np.where(moved != 0.0, moved, direction)
-            arrivals[k] = direction
+        for k, pose in enumerate(q):
+            approach.move(pose)
+            arrivals[k] = approach.direction
     return arrivals
 
 

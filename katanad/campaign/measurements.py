@@ -15,7 +15,13 @@ from katanad.calibration.problem import (
 )
 from katanad.campaign.poses import candidate_names
 from katanad.errors import InputError
-from katanad.kinematics.gravity import KATANA_450_LINKS, Loads, gravity_torques, tool_load
+from katanad.kinematics.gravity import (
+    KATANA_450_LINKS,
+    Loads,
+    gravity_direction,
+    gravity_torques,
+    tool_load,
+)
 from katanad.kinematics.model import (
     BACKLASH_NAMES,
     COMPLIANCE_NAMES,
@@ -34,15 +40,11 @@ TILT_FOR_JOINT_1 = 0.05
 
 def plan_loads(plan: Plan) -> Loads:
     """What gravity pulls on, and which way, as the plan says: the tool mass and the arm's own
-    links, gravity along ``calibration.gravity`` (checked to be a unit vector within 0.001)."""
+    links, gravity along ``calibration.gravity``."""
     c = plan.calibration
     links = KATANA_450_LINKS if c.link_masses == "katana_description" else ()
-    down = np.asarray(c.gravity, dtype=float)
-    gravity = down / np.linalg.norm(down)
-    return Loads(
-        (*links, tool_load(c.tool_mass_kg, c.tool_offset_mm)),
-        (float(gravity[0]), float(gravity[1]), float(gravity[2])),
-    )
+    gravity = gravity_direction(c.gravity, "calibration.gravity")
+    return Loads((*links, tool_load(c.tool_mass_kg, c.tool_offset_mm)), gravity)
 
 
 def joint_effect_names(plan: Plan) -> tuple[str, ...]:

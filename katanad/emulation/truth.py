@@ -33,7 +33,15 @@ import numpy as np
 import yaml
 
 from katanad.errors import InputError
-from katanad.kinematics.gravity import KATANA_450_LINKS, Loads, PointMass, tool_load
+from katanad.kinematics.gravity import (
+    DOWN,
+    KATANA_450_LINKS,
+    Loads,
+    PointMass,
+    Vector3,
+    gravity_direction,
+    tool_load,
+)
 from katanad.kinematics.model import (
     N_JOINTS,
     NOMINAL,
@@ -55,10 +63,6 @@ LINK_SETS: Mapping[str, tuple[PointMass, ...]] = {
 }
 
 
-#: Gravity on an arm mounted upright: along the base's -z.
-DOWN = (0.0, 0.0, -1.0)
-
-
 @dataclass(frozen=True)
 class Truth:
     """What the emulated arm really is. ``params`` is the full 23-vector."""
@@ -74,27 +78,21 @@ class Truth:
     power_on_q_deg: FloatArray = field(default_factory=_zeros)  # homing starts from here
     link_masses: tuple[PointMass, ...] = KATANA_450_LINKS  # the arm's own, besides the tool
     tool_offset_mm: FloatArray = field(default_factory=lambda: np.zeros(3))  # in the tool frame
-    gravity: FloatArray = field(default_factory=lambda: np.array(DOWN))  # base frame, unit
+    gravity: Vector3 = DOWN  # base frame, unit
 
     @functools.cached_property
     def gravity_loads(self) -> Loads:
         """What gravity pulls on when the arm deflects, and which way: its links and the tool
         mass."""
-        g = self.gravity
         return Loads(
-            (*self.link_masses, tool_load(self.tool_mass_kg, self.tool_offset_mm)),
-            (float(g[0]), float(g[1]), float(g[2])),
+            (*self.link_masses, tool_load(self.tool_mass_kg, self.tool_offset_mm)), self.gravity
         )
 
 
 def _joint_vector(
-    section: Mapping[str, Any],
-    key: str,
-    where: str,
-    size: int = N_JOINTS,
-    default: tuple[float, ...] | None = None,
+    section: Mapping[str, Any], key: str, where: str, size: int = N_JOINTS
 ) -> FloatArray:
-    values = np.asarray(section.get(key, default or [0.0] * size), dtype=float)
+    values = np.asarray(section.get(key, [0.0] * size), dtype=float)
     if values.shape != (size,):
         raise InputError(f"{where}: {key} must list {size} numbers")
     return values
@@ -134,9 +132,9 @@ def load_truth(path: str | Path) -> Truth:
             power_on_q_deg=_joint_vector(doc, "power_on_q_deg", where),
             link_masses=_link_set(deflection, f"{where}: deflection"),
             tool_offset_mm=_joint_vector(deflection, "tool_offset_mm", f"{where}: deflection", 3),
-            gravity=_joint_vector(deflection, "gravity", f"{where}: deflection", 3, DOWN),
+            gravity=gravity_direction(deflection.get("gravity", DOWN), "deflection: gravity"),
         )
-        _ = truth.gravity_loads  # a negative tool mass, or gravity no unit vector, is refused
+        _ = truth.gravity_loads  # a negative or non-finite tool mass is refused here
         return truth
     except (ParameterError, TypeError, ValueError, AttributeError) as exc:
         raise InputError(f"{where}: {exc}") from exc

@@ -38,6 +38,24 @@ N_FRAMES = 6
 
 Vector3 = tuple[float, float, float]
 
+#: How far from length 1 a stated direction of gravity may be (``[0, 0.5, -0.866]`` as typed).
+DIRECTION_TOLERANCE = 1e-3
+#: Gravity on an arm mounted upright: along the base's -z.
+DOWN: Vector3 = (0.0, 0.0, -1.0)
+
+
+def gravity_direction(values: Sequence[float] | FloatArray, what: str) -> Vector3:
+    """``values`` (3,), a direction of gravity as a plan or a truth file states it, scaled to
+    length 1; ValueError naming ``what`` unless its length is 1 within DIRECTION_TOLERANCE."""
+    x, y, z = _vector3(values, what)
+    length = float(np.linalg.norm((x, y, z)))
+    if abs(length - 1.0) > DIRECTION_TOLERANCE:
+        raise ValueError(
+            f"{what}: expected a unit vector (length 1 within {DIRECTION_TOLERANCE:g}), "
+            f"got {[x, y, z]}, length {length:.4g}"
+        )
+    return x / length, y / length, z / length
+
 
 def _vector3(values: Sequence[float] | FloatArray, what: str) -> Vector3:
     array = np.asarray(values, dtype=float)
