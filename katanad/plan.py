@@ -20,6 +20,7 @@ from katanad.drivers.tracker.sampling import PoseSample, SamplingCriteria
 from katanad.errors import InputError
 from katanad.interchange.yaml_input import read_yaml
 from katanad.kinematics.gravity import gravity_direction
+from katanad.kinematics.model import FloatArray
 from katanad.poses.iso9283 import WorkspaceLimits
 from katanad.poses.iso_test_poses import DEFAULT_PLANE
 from katanad.poses.iso_test_poses import PLANES as ISO9283_PLANES
@@ -179,10 +180,12 @@ class PosesPlan(Section):
         number(0.0, maximum=30.0), 2.0, "every step changes every joint by at least this"
     )
 
-    def workspace(self) -> WorkspaceLimits:
-        """Where poses (and verification targets) may be: the one place this is built."""
-        return WorkspaceLimits(
-            floor_clearance_mm=self.floor_clearance_mm, joint_margin_deg=self.joint_margin_deg
+    def workspace(self, joint_limits_deg: FloatArray) -> WorkspaceLimits:
+        """Where poses and targets may be on an arm of joint limits ``joint_limits_deg``."""
+        return replace(
+            WorkspaceLimits.of(joint_limits_deg),
+            floor_clearance_mm=self.floor_clearance_mm,
+            joint_margin_deg=self.joint_margin_deg,
         )
 
 

@@ -13,8 +13,8 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import pytest
+from stock_arm import AT_THE_STOPS
 
 from katanad.arm.canopen_arm import CanopenArm
 from katanad.drivers.emulator.arm import ArmEmulator
@@ -29,7 +29,6 @@ HEARTBEAT_MS = 100
 SETTINGS = ArmSettings(heartbeat_ms=HEARTBEAT_MS, boot_timeout_s=3.0)
 TABLE2_TRUTH = Truth(params=parameters_from_mapping(PAPER_TABLE2), name="paper-table2")
 #: Model angles of the mechanical stops homing drives to (protocols/katana450/README.md).
-AT_THE_STOPS = np.array([-169.5, 102.0, -122.5, -112.0, -168.0])
 
 
 @dataclass

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import zenoh
 from service_fixtures import Service, ask, start_service, stop_service
+from stock_arm import STOCK_WORKSPACE
 
 from katanad.calibration.problem import Measurements
 from katanad.kinematics.model import PAPER_TABLE2, FloatArray, parameters_from_mapping
@@ -46,8 +47,12 @@ def table2_truth() -> FloatArray:
 def simulated(table2_truth: FloatArray) -> tuple[Measurements, Measurements]:
     """(calibration, validation): 118 and 60 cube poses, sigma 0.01 mm, quantised encoders."""
     rng = np.random.default_rng(20171)
-    calibration, _ = simulate_measurements(cube_poses(118, seed=1).q_deg, table2_truth, rng)
-    validation, _ = simulate_measurements(cube_poses(60, seed=2).q_deg, table2_truth, rng)
+    calibration, _ = simulate_measurements(
+        cube_poses(STOCK_WORKSPACE, 118, seed=1).q_deg, table2_truth, rng
+    )
+    validation, _ = simulate_measurements(
+        cube_poses(STOCK_WORKSPACE, 60, seed=2).q_deg, table2_truth, rng
+    )
     return calibration, validation
 
 

@@ -82,7 +82,13 @@ def socketcand_plan(path: Path, port: int, robot: str, **sections: dict[str, obj
 
 # python-can's socketcand client writes "< send 601 8 23 1 21 0 ff ff ff ff >".
 _SEND = re.compile(rb"< send ([0-9A-F]{3}) [0-9A-F]+((?: [0-9a-f]{1,2})*) >")
-_MODEL_OBJECTS = (od.LINK_PARAMETERS, od.CALIBRATION_STAMP, od.CALIBRATION_ID, od.JOINT_EFFECTS)
+_MODEL_OBJECTS = (
+    od.LINK_PARAMETERS,
+    od.CALIBRATION_STAMP,
+    od.CALIBRATION_ID,
+    od.JOINT_EFFECTS,
+    od.MODEL_CONVENTION,
+)
 
 
 class Request(NamedTuple):
@@ -106,7 +112,7 @@ def sdo_requests(data: bytes) -> list[Request]:
 
 
 def model_write_requests(data: bytes) -> list[Request]:
-    """The SDO requests from the first download into the model objects (0x2100-0x2103) on:
+    """The SDO requests from the first download into the model objects (0x2100-0x2104) on:
     the part of a model write that changes the arm (its reads of the old set come before)."""
     requests = sdo_requests(data)
     first = next(

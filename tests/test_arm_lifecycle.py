@@ -36,7 +36,7 @@ if TYPE_CHECKING:
 
 pytest_plugins = ("bus_fixtures",)
 
-TARGET = np.array([35.0, 60.0, -45.0, 20.0, -90.0])
+TARGET = np.array([35.0, 60.0, -45.0, -60.0, -90.0])
 _SDO_DOWNLOAD = 0x20  # client command specifier 1 (initiate download), in bits 5-7
 _CONTROLWORD_RPDO = 0x200  # RPDO 1 (target position + controlword) of node n: 0x200 + n
 _ENABLE_OPERATION_BIT = 0x08

@@ -41,7 +41,7 @@ if TYPE_CHECKING:
 
 pytest_plugins = ("bus_fixtures",)
 
-TARGET = np.array([35.0, 60.0, -45.0, 20.0, -90.0])
+TARGET = np.array([35.0, 60.0, -45.0, -60.0, -90.0])
 CALIBRATED = parameters_from_mapping(PAPER_TABLE2)
 
 
@@ -138,7 +138,7 @@ def test_out_of_limit_target_is_refused_before_anything_moves(rig: Rig, arm: Can
     before = [rig.emulator.motion_record(j) for j in co.JOINT_NODES]
     counts = _emulated_counts(rig)
     with pytest.raises(LimitError, match="joint 2") as info:
-        arm.move_to(np.array([0.0, 110.0, 0.0, 0.0, 0.0]))
+        arm.move_to(np.array([0.0, 130.0, 0.0, 0.0, 0.0]))
     assert info.value.node == 2
     assert [rig.emulator.motion_record(j) for j in co.JOINT_NODES] == before
     np.testing.assert_array_equal(_emulated_counts(rig), counts)

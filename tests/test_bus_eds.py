@@ -28,6 +28,7 @@ COMMON = {
     **{(co.LINK_PARAMETERS, s): (REAL32, "rw") for s in range(1, 6)},
     (co.CALIBRATION_STAMP, 0): (UNSIGNED32, "rw"),
     (co.CALIBRATION_ID, 0): (UNSIGNED32, "rw"),
+    (co.MODEL_CONVENTION, 0): (UNSIGNED8, "rw"),
 }
 DRIVE = {
     (co.ENCODER_REFERENCED, 0): (UNSIGNED8, "ro"),
@@ -78,6 +79,15 @@ def test_the_joints_declare_their_joint_effects_record_and_the_gripper_none() ->
     assert [effects[s].name for s in (1, 2)] == ["compliance (deg/Nm)", "backlash (deg)"]
     assert [(effects[s].default, effects[s].pdo_mappable) for s in (1, 2)] == [(0.0, False)] * 2
     assert co.JOINT_EFFECTS not in canopen.import_od(str(GRIPPER_EDS), 6)
+
+
+@pytest.mark.parametrize("path", [JOINT_EDS, GRIPPER_EDS], ids=["joint", "gripper"])
+def test_every_node_declares_its_model_convention_defaulting_to_the_old_one(path: object) -> None:
+    """A node whose memory predates 0x2104 comes up with the default: 1, katanad's old joint
+    convention, never the arm's own (2) that only a write sets."""
+    convention = canopen.import_od(str(path), 1)[co.MODEL_CONVENTION]
+    assert isinstance(convention, ODVariable) and convention.name == "Model convention"
+    assert (convention.default, convention.pdo_mappable) == (1, False)
 
 
 def test_joint_pdos_map_position_and_status_on_sync() -> None:

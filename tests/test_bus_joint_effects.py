@@ -25,7 +25,7 @@ from katanad.drivers.katana import cia402 as co
 from katanad.drivers.katana.arm import KatanaArm
 from katanad.drivers.katana.config import ArmSettings, BusConfig
 from katanad.drivers.katana.errors import ParameterWriteError
-from katanad.drivers.katana.model_store import WRITING_STAMP, StoredRecords
+from katanad.drivers.katana.model_store import ARM_CONVENTION, WRITING_STAMP, StoredRecords
 from katanad.emulation.physics import TruthPhysics
 from katanad.kinematics.model import NOMINAL, PAPER_TABLE2, parameters_from_mapping
 from katanad.protocols.katana450 import eds_for_node
@@ -182,11 +182,16 @@ def test_an_effects_write_refused_half_way_rolls_back_every_nodes_effects_and_re
         _same(driver.records, first)
 
 
-def test_a_memory_stored_before_the_effects_object_brings_them_up_as_zero(tmp_path: Path) -> None:
-    # A non-volatile memory as the emulator stored it before 0x2103: record, stamp and id only.
+def test_a_memory_stored_without_the_effects_object_brings_them_up_as_zero(
+    tmp_path: Path,
+) -> None:
+    # A non-volatile memory stored by nodes without 0x2103: record, stamp, id and the model
+    # convention (the arm's own: a memory from before 0x2104 too is refused, see
+    # test_bus_model_convention.py).
     old = {
         str(n): {memory_key(co.LINK_PARAMETERS, s): v for s, v in enumerate(CALIBRATED[n], 1)}
         | {memory_key(co.CALIBRATION_STAMP, 0): STAMP, memory_key(co.CALIBRATION_ID, 0): 5}
+        | {memory_key(co.MODEL_CONVENTION, 0): ARM_CONVENTION}
         for n in co.ALL_NODES
     }
     (tmp_path / "katana-nvm.json").write_text(json.dumps(old), encoding="utf-8")

@@ -20,7 +20,7 @@ from katanad.drivers.katana.config import ArmSettings, BusConfig
 from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
 
 ROOT = Path(__file__).resolve().parents[1]
-TARGET = np.array([-20.0, 45.0, 30.0, -60.0, 120.0])
+TARGET = np.array([-20.0, 45.0, 30.0, -60.0, -120.0])
 
 
 def _katanad(*args: str) -> subprocess.Popen[str]:

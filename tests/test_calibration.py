@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from stock_arm import STOCK_WORKSPACE
 
 from katanad.calibration.identify import IdentificationError, Options, identify, pose_errors
 from katanad.calibration.influence import influence
@@ -24,7 +25,7 @@ from katanad.simulation import simulate_measurements
 
 
 def test_influence_of_lengths_is_their_step_and_k_peaks_at_one() -> None:
-    result = influence(cube_poses(30, seed=3).q_deg)
+    result = influence(cube_poses(STOCK_WORKSPACE, 30, seed=3).q_deg)
     lengths = result.displacement_mm[:, ~IS_ANGLE]
     np.testing.assert_allclose(lengths, 0.1, atol=1e-9)
     np.testing.assert_allclose(result.k.max(axis=1), 1.0)
@@ -36,13 +37,13 @@ def test_influence_depends_on_configuration_as_the_paper_says() -> None:
     at = influence(np.array([[0.0, 0.0, 0.0, 80.0, 0.0]])).displacement_mm[0]
     assert at[INDEX["theta4"]] > at[INDEX["theta3"]]
     # And over the cube, theta3 outweighs theta2 at some poses though not on average.
-    cube = influence(cube_poses().q_deg)
+    cube = influence(cube_poses(STOCK_WORKSPACE).q_deg)
     t2, t3 = cube.displacement_mm[:, INDEX["theta2"]], cube.displacement_mm[:, INDEX["theta3"]]
     assert t2.mean() > t3.mean() and np.any(t3 > t2)
 
 
 def test_influence_matches_the_linearisation_for_small_steps() -> None:
-    q = cube_poses(10, seed=4).q_deg
+    q = cube_poses(STOCK_WORKSPACE, 10, seed=4).q_deg
     jac = linearise_extended(q, extend(NOMINAL))[1][:, :, :23]
     steps = np.where(IS_ANGLE, 0.05, 0.1)
     linear = np.linalg.norm(jac * steps, axis=1)
@@ -67,7 +68,7 @@ def test_identifiability_finds_the_dependent_pair_from_the_data(
 def test_identifiability_follows_the_poses_not_a_list(table2_truth: FloatArray) -> None:
     # Never rolling the wrist (q5 fixed) takes away what separates some wrist parameters: the
     # analysis must hold more of them than with a rolling wrist.
-    poses = cube_poses(60, seed=5).q_deg.copy()
+    poses = cube_poses(STOCK_WORKSPACE, 60, seed=5).q_deg.copy()
     poses[:, 4] = 30.0
     data, _ = simulate_measurements(poses, table2_truth, np.random.default_rng(0))
     held = {d.name: set(d.partners) for d in identify(data).identifiability.dependencies}
@@ -127,7 +128,7 @@ def test_influence_method_iterates_longer_with_a_smaller_gain(
 
 def test_base_transform_is_identified_alongside(table2_truth: FloatArray) -> None:
     rng = np.random.default_rng(9)
-    q = cube_poses(118, seed=6).q_deg
+    q = cube_poses(STOCK_WORKSPACE, 118, seed=6).q_deg
     data, _ = simulate_measurements(q, table2_truth, rng)
     # The tracker's base survey is off by 0.8 mm and 0.1 deg about x.
     base = np.array([0.8, -0.5, 0.3, 0.1, 0.0, 0.0])

@@ -82,7 +82,7 @@ def _bad(tmp_path: Path, text: str) -> subprocess.CompletedProcess[str]:
     return run_katanad("calibrate", str(path))
 
 
-GOOD_ROW = "10,20,30,40,50,300,-200,100"
+GOOD_ROW = "10,20,30,-40,50,300,-200,100"
 
 
 @pytest.mark.parametrize(
@@ -95,8 +95,8 @@ GOOD_ROW = "10,20,30,40,50,300,-200,100"
         ),
         (f"q1,q2,q3,q4,q5,x,y,z\n{GOOD_ROW}\n10,20,30,40,50,1,2\n", "row 3: 7 cells, header has 8"),
         (
-            "q1,q2,q3,q4,q5,x,y,z\n10,-45,30,40,50,1,2,3\n",
-            "row 2, column q2: -45 deg is outside the joint limits [-30, 102]",
+            "q1,q2,q3,q4,q5,x,y,z\n10,-45,30,-40,50,1,2,3\n",
+            "row 2, column q2: -45 deg is outside the joint limits [-7.75, 124.25]",
         ),
         (f"q1,q2,q3,q4,q5,x,y,z\n{GOOD_ROW}\n" * 1, "fewer poses than"),
         ("q1,q2,q3,q4,q5,x,y,z\n", "no data rows after the header"),
@@ -192,7 +192,7 @@ def test_influence_json_and_plot(tmp_path: Path) -> None:
 
 def test_influence_over_a_pose_csv(tmp_path: Path) -> None:
     poses = tmp_path / "poses.csv"
-    poses.write_text("q1,q2,q3,q4,q5\n0,0,0,80,0\n10,20,30,40,50\n", encoding="utf-8")
+    poses.write_text("q1,q2,q3,q4,q5\n0,0,0,-80,0\n10,20,30,-40,50\n", encoding="utf-8")
     done = run_katanad("influence", "--poses", str(poses), "--json")
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)["poses"] == 2

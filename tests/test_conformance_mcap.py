@@ -24,7 +24,7 @@ FRAMES = 5
 def pose(i: int) -> dict[str, object]:
     return {
         "pose_index": i,
-        "q_deg": [i, 10, 20, 30, 40],
+        "q_deg": [i, 10, 20, -30, 40],
         "encoder": [0] * 5,
         "position_mm": [300, -200, 100],
         "orientation_deg": None,

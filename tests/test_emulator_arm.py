@@ -34,7 +34,7 @@ if TYPE_CHECKING:
 pytest_plugins = ("bus_fixtures",)
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "emulator"
-TARGET = np.array([35.0, 60.0, -45.0, 20.0, -90.0])
+TARGET = np.array([35.0, 60.0, -45.0, -60.0, -90.0])
 COUNT_DEG = 1.0 / np.abs(COUNTS_PER_DEG)  # one encoder count, per joint, in degrees
 
 

@@ -180,7 +180,9 @@ def test_joints_report_calibrating_until_the_whole_run_is_over() -> None:
         with sock:
             client.calibrate()
             runs = [arm.motion_record(j) for j in range(1, 6)]
-            assert min(run.duration for run in runs) > 5.0  # emulated s: KNI's search speed
+            # Emulated seconds at KNI's search speed: the shortest, joint 4 from 0 to its stop
+            # at 26.5 deg, takes 1.8 s.
+            assert min(run.duration for run in runs) > 1.5
             assert client.statuses()[:5] == [MotorStatus.CALIBRATING] * 5
             client.calibrate()  # a retried request changes nothing
             assert [arm.motion_record(j) for j in range(1, 6)] == runs

@@ -123,7 +123,7 @@ def recording_bytes(tmp_path_factory: pytest.TempPathFactory) -> bytes:
             rec.pose(
                 PoseRecord(
                     pose_index=i,
-                    q_deg=(i, 10, 20, 30, 40),
+                    q_deg=(i, 10, 20, -30, 40),
                     encoder=(0,) * 5,
                     position_mm=(300, -200, 100),
                     orientation_deg=None,

@@ -11,8 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from stock_arm import random_joints
 
-from katanad.arm.coding import counts_to_model, model_to_counts_exact
+from katanad.arm.coding import counts_to_model, model_directions, model_to_counts_exact
 from katanad.emulation.physics import TruthPhysics
 from katanad.emulation.truth import Truth, load_truth
 from katanad.errors import InputError
@@ -35,7 +36,6 @@ from katanad.kinematics.gravity import (
 )
 from katanad.kinematics.model import (
     INDEX,
-    JOINT_LIMITS,
     NOMINAL,
     PAPER_TABLE2,
     FloatArray,
@@ -51,7 +51,7 @@ CONFIG = Path(__file__).resolve().parents[1] / "config" / "emulator"
 
 def configurations(seed: int, n: int) -> FloatArray:
     rng = np.random.default_rng(seed)
-    return rng.uniform(JOINT_LIMITS[:, 0] * 0.9, JOINT_LIMITS[:, 1] * 0.9, (n, 5))
+    return random_joints(rng, n, 0.9)
 
 
 def positions_m(q_deg: FloatArray, params: FloatArray, masses: tuple[PointMass, ...]) -> FloatArray:
@@ -318,7 +318,8 @@ def test_the_emulated_arm_stands_at_the_motor_angle_plus_compliance_times_torque
     physics = TruthPhysics(truth)
     loads = Loads((*KATANA_450_LINKS, tool_load(0.5, (0.0, 5.0, 20.0))))
     directions = np.array([1.0, -1.0, 1.0, 0.0, -1.0])
-    play = 0.5 * truth.backlash_deg * directions if backlash else np.zeros(5)
+    # The emulator tells the travel's sign in counts; play is taken up in model degrees.
+    play = 0.5 * truth.backlash_deg * model_directions(directions) if backlash else np.zeros(5)
     for q in configurations(9, 8):
         counts = model_to_counts_exact(q)
         motor = counts_to_model(counts)

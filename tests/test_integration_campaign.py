@@ -15,6 +15,7 @@ import yaml
 from cli import kill_campaign_after, run_katanad
 from emulator_process import emulator_process
 
+from katanad.arm.coding import STOCK_LIMITS_DEG
 from katanad.campaign.hardware import connect
 from katanad.campaign.verify import verification_targets, verify
 from katanad.emulation.truth import load_truth
@@ -88,7 +89,7 @@ def test_full_campaign_across_processes(emulator: dict[str, Any], tmp_path: Path
         stored = hw.arm.read_model().params
         # Parameters the arm now holds are those reported (REAL32 in the nodes).
         np.testing.assert_allclose(stored, reported, atol=1e-4)
-        targets = verification_targets(20, 77, plan)
+        targets = verification_targets(20, 77, plan, STOCK_LIMITS_DEG)
         # The floor: the same verification commanded with the true parameters.
         floor = verify(hw, targets, {"truth": ArmModel(truth), "new": ArmModel(stored)}, plan)
     verified = recording.topic("/campaign/verification")

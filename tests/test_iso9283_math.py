@@ -10,11 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from stock_arm import STOCK_WORKSPACE
 
+from katanad.arm.coding import STOCK_LIMITS_DEG
 from katanad.kinematics.forward import forward_kinematics, frame_origins
 from katanad.kinematics.inverse import inverse_kinematics
 from katanad.kinematics.model import (
-    JOINT_LIMITS,
     NOMINAL,
     PAPER_TABLE2,
     FloatArray,
@@ -22,7 +23,7 @@ from katanad.kinematics.model import (
 )
 from katanad.metrology import iso9283 as metrology
 from katanad.plots import plot_iso9283
-from katanad.poses.iso9283 import FLOOR_Z_MM, Cube, WorkspaceLimits, largest_cube
+from katanad.poses.iso9283 import FLOOR_Z_MM, Cube, largest_cube
 from katanad.poses.iso_test_poses import (
     PLANES,
     NoCommonOrientationError,
@@ -125,7 +126,7 @@ def test_an_unknown_plane_is_refused_naming_the_valid_ones(plane: str) -> None:
 
 def test_the_largest_cube_of_the_default_workspace_has_no_common_orientation() -> None:
     # Its corners are each reachable in some orientation; the test poses near them share none.
-    limits = WorkspaceLimits()
+    limits = STOCK_WORKSPACE
     poses = iso_poses(largest_cube(limits))
     with pytest.raises(NoCommonOrientationError, match="P2: ") as error:
         common_orientation(poses.positions_mm, NOMINAL, limits)
@@ -134,14 +135,14 @@ def test_the_largest_cube_of_the_default_workspace_has_no_common_orientation() -
 
 
 def _worst_to_limits(q: FloatArray) -> float:
-    return float(np.min(np.minimum(q - JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1] - q)))
+    return float(np.min(np.minimum(q - STOCK_LIMITS_DEG[:, 0], STOCK_LIMITS_DEG[:, 1] - q)))
 
 
 @pytest.mark.parametrize("params", [NOMINAL, TABLE2], ids=["nominal", "table2"])
 def test_the_common_orientation_reaches_all_five_poses_of_the_shrunk_largest_cube(
     params: FloatArray,
 ) -> None:
-    limits = WorkspaceLimits()
+    limits = STOCK_WORKSPACE
     largest = largest_cube(limits)
     cube = common_orientation_cube(largest, params, limits)
     np.testing.assert_allclose(cube.centre, largest.centre, atol=1e-9)
@@ -152,7 +153,12 @@ def test_the_common_orientation_reaches_all_five_poses_of_the_shrunk_largest_cub
     assert roll in limits.roll_grid_deg
 
     solved = inverse_kinematics(
-        poses.positions_mm, pitch, roll, params, margin_deg=limits.joint_margin_deg
+        poses.positions_mm,
+        pitch,
+        roll,
+        params,
+        margin_deg=limits.joint_margin_deg,
+        limits_deg=STOCK_LIMITS_DEG,
     )
     assert solved.ok.all()
     assert _worst_to_limits(solved.q) >= limits.joint_margin_deg
@@ -168,7 +174,12 @@ def test_the_common_orientation_reaches_all_five_poses_of_the_shrunk_largest_cub
     qualifying = 0
     for p, r in itertools.product(limits.pitch_grid_deg, limits.roll_grid_deg):
         other = inverse_kinematics(
-            poses.positions_mm, p, r, params, margin_deg=limits.joint_margin_deg
+            poses.positions_mm,
+            p,
+            r,
+            params,
+            margin_deg=limits.joint_margin_deg,
+            limits_deg=STOCK_LIMITS_DEG,
         )
         if other.ok.all() and np.all(frame_origins(other.q, params)[:, 3:, 2] > floor):
             qualifying += 1

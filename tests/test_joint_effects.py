@@ -14,6 +14,7 @@ import pytest
 import yaml
 from campaign_plans import TRUTH, small_plan
 
+from katanad.arm.coding import STOCK_LIMITS_DEG, model_directions
 from katanad.campaign.hardware import connect, start_emulators
 from katanad.campaign.iso_test import STORED, cycle_arrivals, plan_iso_test
 from katanad.campaign.runner import Campaign
@@ -164,8 +165,8 @@ def test_each_pose_records_the_direction_each_joint_came_from_across_a_resume(
             # Called once a pose is recorded, before the arm moves on (a retried pose is
             # noted once, after its last attempt): the drives' directions it was measured at.
             if progress["phase"] == "acquiring" and progress["pose"]:
-                _, directions = emulators.arm.motor_state()
-                truth[progress["pose"] - 1] = tuple(int(d) for d in directions)
+                _, directions = emulators.arm.motor_state()  # in counts; the record's in degrees
+                truth[progress["pose"] - 1] = tuple(int(d) for d in model_directions(directions))
                 if progress["pose"] == 12 and not stop.is_set():
                     stop.set()  # the first run stops here; the resume measures the rest
 
@@ -251,7 +252,7 @@ def test_the_iso9283_test_puts_the_play_of_a_joint_it_holds_still_on_a_known_sid
     truth = load_truth(Path(truth_file))
     plan = small_plan(bus={"truth": truth_file}, verification={"iso9283_cycles": 10})
     effects = np.concatenate([truth.compliance_deg_per_nm, truth.backlash_deg])
-    first = plan_iso_test(plan, ArmModel(truth.params, effects), STORED).q_deg[-1]
+    first = plan_iso_test(plan, STOCK_LIMITS_DEG, ArmModel(truth.params, effects), STORED).q_deg[-1]
     barycentres: dict[float, Any] = {}
     ap: dict[float, float] = {}
     with start_emulators(plan) as emulators, connect(plan, emulators) as hw:
@@ -305,7 +306,8 @@ def test_the_stored_joint_effects_are_commanded_through_by_later_work_on_the_arm
     assert ap["with"] <= 0.08, ap
     assert ap["with"] < 0.5 * ap["without"], ap
     before = yaml.safe_load((tmp_path / "c" / "params-before.yaml").read_text(encoding="utf-8"))
-    assert before["format"] == "katanad-parameters/1"  # the arm held a geometric model
+    assert before["format"] == "katanad-parameters/3"
+    assert "joint_effects" not in before  # the arm held a geometric model
 
 
 def test_a_later_geometric_campaign_starts_from_the_whole_stored_model_and_keeps_its_effects(
@@ -335,7 +337,8 @@ def test_a_later_geometric_campaign_starts_from_the_whole_stored_model_and_keeps
         assert later.status == "done", later.message
         kept = hw.arm.read_model()
     backup = tmp_path / "later" / "params-before.yaml"
-    assert yaml.safe_load(backup.read_text(encoding="utf-8"))["format"] == "katanad-parameters/2"
+    backup_doc = yaml.safe_load(backup.read_text(encoding="utf-8"))
+    assert backup_doc["format"] == "katanad-parameters/3" and "joint_effects" in backup_doc
     np.testing.assert_allclose(read_model_file(backup)[1], held.effects, rtol=1e-6)
     assert later.result.validation["before"]["dp"] <= 0.04  # the whole model, not its geometry
     assert later.verification.mean("old") <= 0.1  # commanded through the stored effects

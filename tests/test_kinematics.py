@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from stock_arm import random_joints
 
+from katanad.arm.coding import STOCK_LIMITS_DEG
 from katanad.kinematics.forward import (
     euler_zxz,
     forward_kinematics,
@@ -15,7 +17,6 @@ from katanad.kinematics.forward import (
 )
 from katanad.kinematics.inverse import inverse_kinematics
 from katanad.kinematics.model import (
-    JOINT_LIMITS,
     N_PARAMETERS,
     NOMINAL,
     PAPER_TABLE2,
@@ -26,7 +27,7 @@ from katanad.kinematics.model import (
 
 
 def random_configurations(rng: np.random.Generator, n: int, shrink: float = 0.9) -> np.ndarray:
-    return rng.uniform(JOINT_LIMITS[:, 0] * shrink, JOINT_LIMITS[:, 1] * shrink, (n, 5))
+    return random_joints(rng, n, shrink)
 
 
 def test_reference_points_pin_the_conventions() -> None:
@@ -126,7 +127,9 @@ def test_inverse_kinematics_round_trip(truth: str) -> None:
     # Away from the joint-1 singularity (tool sweeping the base axis at the lateral offset).
     lateral = 200.0 * np.abs(np.cos(np.radians(q[:, 4])))
     regular = np.hypot(target[:, 0], target[:, 1]) > lateral + 20.0
-    result = inverse_kinematics(target, q[:, 1] + q[:, 2] + q[:, 3], q[:, 4], params)
+    result = inverse_kinematics(
+        target, q[:, 1] + q[:, 2] + q[:, 3], q[:, 4], params, limits_deg=STOCK_LIMITS_DEG
+    )
     assert result.ok[regular].all()
     reached = forward_kinematics(result.q[result.ok], params).position
     np.testing.assert_allclose(reached, target[result.ok], atol=1e-6)
@@ -135,22 +138,29 @@ def test_inverse_kinematics_round_trip(truth: str) -> None:
 
 
 def test_inverse_kinematics_refuses_unreachable_and_out_of_limit_targets() -> None:
-    far = inverse_kinematics(np.array([[2000.0, 0.0, 0.0]]), 0.0, 0.0)
+    far = inverse_kinematics(np.array([[2000.0, 0.0, 0.0]]), 0.0, 0.0, limits_deg=STOCK_LIMITS_DEG)
     assert not far.ok[0]
-    # Both elbow branches of this target need joint 2 below its -30 deg limit.
+    # Both elbow branches of this target need joint 2 below its stop at -7.75 deg.
     q = np.array([[0.0, -50.0, 20.0, 10.0, 30.0]])
-    result = inverse_kinematics(forward_kinematics(q).position, q[0, 1:4].sum(), q[0, 4])
+    result = inverse_kinematics(
+        forward_kinematics(q).position, q[0, 1:4].sum(), q[0, 4], limits_deg=STOCK_LIMITS_DEG
+    )
     assert not result.ok[0]
 
 
 def test_inverse_kinematics_respects_the_limit_margin() -> None:
-    # Elbow-down branch needs q3 = +20 with q2 = -25; elbow-up gives q2 = -8.1, q3 = -20.
-    q = np.array([[0.0, -25.0, 20.0, 10.0, 30.0]])
+    # The only branch inside the limits has q2 = -4, 3.75 deg above joint 2's stop at -7.75
+    # (the other puts q2 a turn away, at 339): a margin of 2 takes it, a margin of 6 refuses it.
+    q = np.array([[0.0, -4.0, -20.0, -60.0, 30.0]])
     target = forward_kinematics(q).position
-    result = inverse_kinematics(target, q[0, 1:4].sum(), q[0, 4], margin_deg=6.0)
-    assert result.ok[0]
-    assert result.q[0, 1] > JOINT_LIMITS[1, 0] + 6.0
-    np.testing.assert_allclose(forward_kinematics(result.q).position, target, atol=1e-6)
+    near, far = (
+        inverse_kinematics(
+            target, q[0, 1:4].sum(), q[0, 4], margin_deg=margin, limits_deg=STOCK_LIMITS_DEG
+        )
+        for margin in (2.0, 6.0)
+    )
+    assert near.ok[0] and not far.ok[0]
+    np.testing.assert_allclose(near.q, q, atol=1e-9)
 
 
 def test_zxz_matrix_inverts_euler_angles() -> None:

@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from stock_arm import random_joints
 
+from katanad.arm.coding import STOCK_LIMITS_DEG
 from katanad.kinematics.chain import BLOCK, JointFrame, _joint_cos_sin, pose_one
 from katanad.kinematics.forward import forward_kinematics, linearise, link_transforms
 from katanad.kinematics.inverse import _joint_column, _solve3_floats, inverse_kinematics
 from katanad.kinematics.model import (
     INDEX,
-    JOINT_LIMITS,
     N_PARAMETERS,
     NOMINAL,
     PAPER_TABLE2,
@@ -33,7 +34,7 @@ def random_parameters(rng: np.random.Generator) -> np.ndarray:
 
 
 def random_configurations(rng: np.random.Generator, n: int, shrink: float = 1.0) -> np.ndarray:
-    return rng.uniform(JOINT_LIMITS[:, 0] * shrink, JOINT_LIMITS[:, 1] * shrink, (n, 5))
+    return random_joints(rng, n, shrink)
 
 
 def general_walk(q: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -142,10 +143,14 @@ def test_single_target_ik_agrees_with_the_vectorised_path(model: str) -> None:
     q = random_configurations(rng, 300)
     targets = forward_kinematics(q, params).position
     pitch, roll = q[:, 1:4].sum(axis=1), q[:, 4]
-    batch = inverse_kinematics(targets, pitch, roll, params, margin_deg=2.0)
+    batch = inverse_kinematics(
+        targets, pitch, roll, params, margin_deg=2.0, limits_deg=STOCK_LIMITS_DEG
+    )
     assert batch.ok.mean() > 0.8
     for k in range(len(q)):
-        one = inverse_kinematics(targets[k], pitch[k], roll[k], params, margin_deg=2.0)
+        one = inverse_kinematics(
+            targets[k], pitch[k], roll[k], params, margin_deg=2.0, limits_deg=STOCK_LIMITS_DEG
+        )
         assert one.q.shape == (1, 5) and one.ok.shape == (1,) and one.residual_mm.shape == (1,)
         assert one.ok[0] == batch.ok[k]
         if one.ok[0]:
@@ -158,8 +163,10 @@ def test_single_target_ik_agrees_with_the_vectorised_path(model: str) -> None:
 def test_single_target_ik_refuses_what_the_vectorised_path_refuses() -> None:
     targets = np.array([[2000.0, 0.0, 0.0], [0.0, 0.0, 0.0], [300.0, -200.0, 150.0]])
     pitch, roll = np.array([0.0, 30.0, 0.0]), np.array([0.0, 10.0, 0.0])
-    batch = inverse_kinematics(targets, pitch, roll)
+    batch = inverse_kinematics(targets, pitch, roll, limits_deg=STOCK_LIMITS_DEG)
     for k in range(len(targets)):
-        one = inverse_kinematics(targets[k : k + 1], pitch[k : k + 1], roll[k])
+        one = inverse_kinematics(
+            targets[k : k + 1], pitch[k : k + 1], roll[k], limits_deg=STOCK_LIMITS_DEG
+        )
         assert one.ok[0] == batch.ok[k]
         np.testing.assert_array_equal(np.isnan(one.q), np.isnan(batch.q[k : k + 1]))

@@ -612,10 +612,12 @@ def test_kni_config_writes_a_parameter_files_zeros_and_segments_into_a_copy(
     assert base.read_bytes() == STOCK  # the base is never touched
     old = kcfg.parse_config(STOCK, "stock")
     new = kcfg.parse_config((tmp_path / "n.cfg").read_bytes(), "new")
-    for j in range(1, 6):
+    # KNI's angle turns against the model's on joints 4 and 5 (q = 90 - K): their zero errors
+    # enter the angleOffsets negated.
+    for j, sign in zip(range(1, 6), (1, 1, 1, -1, -1), strict=True):
         error = params[INDEX[f"theta{j}"]] - NOMINAL[INDEX[f"theta{j}"]]
         assert new.motors[j].angle_offset_deg == pytest.approx(
-            old.motors[j].angle_offset_deg + error, abs=1e-9
+            old.motors[j].angle_offset_deg + sign * error, abs=1e-9
         )
     assert new.segments_mm[:3] == pytest.approx([190.003, 139.01, 147.302], abs=1e-9)
     same = run_katanad(

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from stock_arm import AT_THE_STOPS
 
 from katanad.arm.kni_arm import KniArm
 from katanad.arm.kni_store import KniStore
@@ -29,11 +30,10 @@ from katanad.emulation.physics import TruthPhysics
 from katanad.emulation.truth import emulator_truth
 from katanad.protocols.katana450 import KNI_CONFIG
 
-TARGET = np.array([20.0, 40.0, -30.0, 25.0, 60.0])
+TARGET = np.array([20.0, 40.0, -30.0, -60.0, -60.0])
 
 
 #: Model angles of the mechanical stops: an arm switched on there calibrates at once.
-AT_THE_STOPS = np.array([-169.5, 102.0, -122.5, -112.0, -168.0])
 
 
 def _emulator(speed: float, power_on_q_deg: np.ndarray | None = None) -> ArmEmulator:
@@ -113,7 +113,7 @@ def test_a_move_reaches_its_target_in_model_angles(homed: Rig) -> None:
 def test_a_target_outside_the_joint_limits_is_refused_before_anything_is_sent(homed: Rig) -> None:
     _, _, arm = homed
     with pytest.raises(DriverInputError, match="joint 2"):
-        arm.move_to(np.array([0.0, 120.0, 0.0, 0.0, 0.0]))
+        arm.move_to(np.array([0.0, 130.0, 0.0, 0.0, 0.0]))
 
 
 def test_the_controllers_refusal_names_the_motor(

@@ -32,6 +32,11 @@ def store(tmp_path: Path) -> KniStore:
     return KniStore(config)
 
 
+#: Per joint, +1 where KNI's angle turns with the model's, -1 where against it (joints 4, 5:
+#: q = 90 - K), so a model's zero error enters the angleOffset with that sign.
+KNI_TURNS_WITH_THE_MODEL = (1, 1, 1, -1, -1)
+
+
 def _changed_spans(old: bytes, new: bytes) -> list[bytes]:
     """The old bytes of every stretch where ``new`` differs (both split into lines)."""
     old_lines, new_lines = old.split(b"\n"), new.split(b"\n")
@@ -73,10 +78,11 @@ def test_the_joint_zero_goes_into_the_configuration_once(store: KniStore) -> Non
     store.write(CALIBRATED, calibration_id=1)
     after = store.read()
     config = after.config
-    for j in range(1, 6):
+    for j, sign in zip(range(1, 6), KNI_TURNS_WITH_THE_MODEL, strict=True):
         error = CALIBRATED[INDEX[f"theta{j}"]] - NOMINAL[INDEX[f"theta{j}"]]
         kni_offset = config.motors[j].angle_offset_deg
-        assert kni_offset == pytest.approx(before.base_angle_offsets_deg[j - 1] + error, abs=1e-9)
+        expected = before.base_angle_offsets_deg[j - 1] + sign * error
+        assert kni_offset == pytest.approx(expected, abs=1e-9)
     # katanad's angles are counted from the recorded base, not from the file's new offsets:
     # the same counts are the same model angle before and after the write.
     counts = np.array([5000, -4000, -15000, 15000, 7000])

@@ -1,6 +1,7 @@
 """A model beyond geometry on disk and in the arm: parameter files with the joint-effects
-section (format 2, geometric files staying format 1), its checks, the KNI model file carrying
-the effects, and `katanad params` moving them between a file and the arm."""
+section (format 3, a geometric model's without it), its checks, the KNI model file carrying
+the effects, `katanad params` moving them between a file and the arm, and the files of
+katanad's old joint convention (parameter formats 1 and 2, KNI model formats 1 and 2) refused."""
 
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ from katanad.kinematics.model import (
     EFFECT_NAMES,
     NO_EFFECTS,
     PAPER_TABLE2,
+    FloatArray,
     effects_to_mapping,
     parameters_from_mapping,
     parameters_to_mapping,
@@ -47,13 +49,13 @@ def _document(path: Path) -> dict[str, object]:
     return doc
 
 
-def test_a_model_with_joint_effects_is_written_as_format_2_and_read_back_exactly(
+def test_a_model_with_joint_effects_is_written_as_format_3_and_read_back_exactly(
     tmp_path: Path,
 ) -> None:
     path = tmp_path / "model.yaml"
     write_parameters(path, CALIBRATED, {"campaign": "c1"}, EFFECTS)
     doc = _document(path)
-    assert doc["format"] == "katanad-parameters/2"
+    assert doc["format"] == "katanad-parameters/3"
     assert list(doc["joint_effects"]) == list(EFFECT_NAMES)  # type: ignore[call-overload]
     params, effects = read_model_file(path)
     np.testing.assert_allclose(params, CALIBRATED, atol=1e-9)
@@ -62,12 +64,12 @@ def test_a_model_with_joint_effects_is_written_as_format_2_and_read_back_exactly
     np.testing.assert_allclose(read_parameters(path), CALIBRATED, atol=1e-9)
 
 
-def test_a_geometric_model_stays_format_1_without_the_section(tmp_path: Path) -> None:
+def test_a_geometric_model_is_format_3_without_the_section(tmp_path: Path) -> None:
     path = tmp_path / "geometric.yaml"
     for effects in (None, NO_EFFECTS):
         write_parameters(path, CALIBRATED, None, effects)
         doc = _document(path)
-        assert doc["format"] == "katanad-parameters/1" and "joint_effects" not in doc
+        assert doc["format"] == "katanad-parameters/3" and "joint_effects" not in doc
         params, read = read_model_file(path)
         assert not read.any()
         np.testing.assert_allclose(params, CALIBRATED, atol=1e-9)
@@ -79,7 +81,6 @@ def test_a_geometric_model_stays_format_1_without_the_section(tmp_path: Path) ->
         ({"joint_effects": {"compliance1": 0.0}}, "joint_effects: missing compliance2"),
         ({"joint_effects": {"stiffness2": 1.0}}, "joint_effects: unknown name(s) stiffness2"),
         ({"joint_effects": [0.0] * 10}, "joint_effects: expected a mapping"),
-        ({"format": "katanad-parameters/1"}, "joint_effects needs format katanad-parameters/2"),
         ({"format": "katanad-parameters/9"}, "format: 'katanad-parameters/9' is not one"),
     ],
 )
@@ -87,13 +88,55 @@ def test_a_malformed_effects_section_is_refused_naming_what_is_wrong(
     change: dict[str, object], expected: str
 ) -> None:
     doc: dict[str, object] = {
-        "format": "katanad-parameters/2",
+        "format": "katanad-parameters/3",
         "parameters": parameters_to_mapping(CALIBRATED),
         "joint_effects": effects_to_mapping(EFFECTS),
     }
     with pytest.raises(InputError) as refused:
         parse_model(doc | change, "model.yaml")
     assert str(refused.value).startswith("model.yaml: ") and expected in str(refused.value)
+
+
+def _says_old_convention(message: str, start: str) -> None:
+    """``message`` begins with ``start`` (what was refused, where) and says why and what to do."""
+    assert message.startswith(start), message
+    for says in (
+        "written under katanad's old joint convention",
+        "its joint zeros theta1..theta5 are counted from another angle base",
+        "recalibrate the arm",
+        "cannot be converted exactly to the arm's convention",
+    ):
+        assert says in message, message
+
+
+@pytest.mark.parametrize(
+    ("version", "effects"),
+    [("katanad-parameters/1", None), ("katanad-parameters/2", EFFECTS)],
+    ids=["geometric", "with-effects"],
+)
+def test_a_parameter_file_of_the_old_joint_convention_is_refused_naming_it_and_why(
+    tmp_path: Path, version: str, effects: FloatArray | None
+) -> None:
+    old = tmp_path / "old.yaml"
+    write_parameters(old, CALIBRATED, {"campaign": "c1"}, effects)
+    doc = _document(old)
+    old.write_text(yaml.safe_dump(doc | {"format": version}, sort_keys=False), encoding="utf-8")
+    for read in (read_model_file, read_parameters):
+        with pytest.raises(InputError) as refused:
+            read(old)
+        _says_old_convention(str(refused.value), f"{old}: refused: a {version} file, written")
+    # Written into the arm it is refused before the arm is reached (nothing listens on port 9).
+    plan = socketcand_plan(tmp_path / "plan.yaml", 9, "katana-old-file")
+    written = run_katanad("params", "write", str(old), "--plan", str(plan), timeout=60)
+    assert written.returncode == 2 and written.stdout == "", written.stdout + written.stderr
+    (line,) = written.stderr.splitlines()
+    _says_old_convention(line, f"katanad params: {old}: refused: a {version} file")
+    # The same file without its format, as one written by hand, is read: the version is refused.
+    del doc["format"]
+    old.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    params, read_effects = read_model_file(old)
+    np.testing.assert_allclose(params, CALIBRATED, atol=1e-9)
+    assert read_effects.any() == (effects is not None)
 
 
 def test_a_joint_effect_that_is_not_a_number_is_named() -> None:
@@ -136,7 +179,7 @@ def test_the_kni_model_file_carries_the_joint_effects_and_the_configuration_does
     np.testing.assert_array_equal(written.effects, EFFECTS)
     np.testing.assert_array_equal(store.read().stored().effects, EFFECTS)
     doc = json.loads(store.model_path.read_text(encoding="utf-8"))
-    assert doc["format"] == "katanad-kni-model/2"
+    assert doc["format"] == "katanad-kni-model/3"
     assert doc["joint_effects"] == effects_to_mapping(EFFECTS)
     # KNI's own kinematics has no joint effects: the configuration is the geometric one's.
     assert store.config_path.read_bytes() == geometric.config_path.read_bytes() != stock
@@ -144,23 +187,36 @@ def test_the_kni_model_file_carries_the_joint_effects_and_the_configuration_does
     assert not store.write(CALIBRATED, 8).effects.any()
     assert not store.read().effects.any()
     doc = json.loads(store.model_path.read_text(encoding="utf-8"))
-    assert doc["format"] == "katanad-kni-model/1" and "joint_effects" not in doc
+    assert doc["format"] == "katanad-kni-model/3" and "joint_effects" not in doc
 
 
-def test_a_kni_model_file_from_before_the_effects_reads_as_a_geometric_model(
-    store: KniStore,
+@pytest.mark.parametrize("version", ["katanad-kni-model/1", "katanad-kni-model/2"])
+def test_a_kni_model_file_of_the_old_joint_convention_is_refused_naming_it_and_why(
+    store: KniStore, tmp_path: Path, version: str
 ) -> None:
-    store.write(CALIBRATED, 7, effects=EFFECTS)
+    """`katanad params read` of a KNI arm whose model file an earlier katanad wrote (1 for a
+    geometric model, 2 with effects) refuses it before connecting; moved aside, the configuration
+    reads as one katanad never wrote, where a new calibration starts."""
+    store.write(CALIBRATED, 7, effects=EFFECTS if version.endswith("/2") else None)
     doc = json.loads(store.model_path.read_text(encoding="utf-8"))
-    doc["format"] = "katanad-kni-model/1"  # as every katanad before them wrote it
-    store.model_path.write_text(json.dumps(doc), encoding="utf-8")
-    with pytest.raises(InputError, match="joint_effects needs format 'katanad-kni-model/2'"):
-        store.read()
-    del doc["joint_effects"]
-    store.model_path.write_text(json.dumps(doc), encoding="utf-8")
-    model = store.read()
-    assert not model.effects.any() and model.disagreement is None
-    np.testing.assert_array_equal(model.params, CALIBRATED)
+    store.model_path.write_text(json.dumps(doc | {"format": version}), encoding="utf-8")
+    bus = {"kind": "kni", "host": "127.0.0.1", "port": 9, "config": str(store.config_path)}
+    plan = tmp_path / "kni.yaml"
+    plan.write_text(
+        yaml.safe_dump({"robot": "katana-old-kni", "bus": bus, "zenoh": {"enabled": False}}),
+        encoding="utf-8",
+    )
+    read = run_katanad("params", "read", "--plan", str(plan), timeout=60)
+    assert read.returncode == 2 and read.stdout == "", read.stdout + read.stderr
+    (line,) = read.stderr.splitlines()
+    _says_old_convention(line, f"katanad params: {store.model_path}: refused: a {version} model")
+    assert (
+        f"move it aside and recalibrate the arm (without it katanad reads {store.config_path}"
+        in line
+    )
+    store.model_path.rename(tmp_path / "old-model.json")
+    files = store.read()
+    assert (files.stamp, files.disagreement) == (0, None) and not files.effects.any()
 
 
 def test_a_hand_edited_effect_in_the_kni_model_file_is_named(store: KniStore) -> None:
@@ -198,7 +254,7 @@ def test_params_write_read_and_restore_carry_the_joint_effects_through_the_arm(
         np.testing.assert_allclose(params, CALIBRATED, atol=1e-4)
 
         (first,) = tmp_path.glob("model.before-*.yaml")
-        assert _document(first)["format"] == "katanad-parameters/1"  # a fresh arm: geometric
+        assert "joint_effects" not in _document(first)  # a fresh arm: geometric
         # A geometric file clears them, says so, and its backup holds them.
         cleared = run_katanad("params", "write", str(first), "--plan", str(plan), timeout=60)
         assert cleared.returncode == 0, cleared.stderr
@@ -206,7 +262,8 @@ def test_params_write_read_and_restore_carry_the_joint_effects_through_the_arm(
         assert "the arm's joint effects were cleared" in cleared.stdout
         assert all(emu.stored()[n][3] == (0.0, 0.0) for n in range(1, 6))
         (backup,) = tmp_path.glob("model.before-*.before-*.yaml")
-        assert _document(backup)["format"] == "katanad-parameters/2"
+        assert _document(backup)["format"] == "katanad-parameters/3"
+        assert "joint_effects" in _document(backup)
         restored = run_katanad("params", "restore", str(backup), "--plan", str(plan), timeout=60)
         assert restored.returncode == 0, restored.stderr
         held = emu.stored()

@@ -141,7 +141,7 @@ def test_a_pose_record_reads_back_what_it_wrote(tmp_path: Path, hw: Hardware) ->
 def _good() -> dict[str, Any]:
     return {
         "pose_index": 2,
-        "q_deg": [0, 10, 20, 30, 40],
+        "q_deg": [0, 10, 20, -30, 40],
         "encoder": [1, 2, 3, 4, 5],
         "position_mm": [300, -200, 100],
         "orientation_deg": None,

@@ -10,6 +10,7 @@ import pytest
 import yaml
 from cli import run_katanad
 
+from katanad.arm.coding import STOCK_LIMITS_DEG
 from katanad.campaign.measurements import plan_loads
 from katanad.campaign.poses import plan_poses
 from katanad.errors import InputError
@@ -130,7 +131,7 @@ def test_poses_command_prints_the_plan_and_writes_csv(tmp_path: Path) -> None:
     done = run_katanad("poses", str(PLANS / "demo.yaml"), "--csv", str(csv))
     assert done.returncode == 0, done.stderr
     assert "poses: 118" in done.stdout and "cube: side" in done.stdout
-    q = read_joint_angles(csv)
+    q = read_joint_angles(csv, STOCK_LIMITS_DEG)
     assert q.shape == (118, 5)
     assert np.all(np.abs(np.diff(q, axis=0)) >= 2.0)  # every step changes all five joints
 
@@ -145,7 +146,7 @@ def test_poses_command_refuses_a_bad_plan(tmp_path: Path) -> None:
 
 
 def test_sequencing_beats_the_generated_order_and_changes_every_joint() -> None:
-    poses = plan_poses(validate({"poses": {"count": 60, "seed": 3}}))
+    poses = plan_poses(validate({"poses": {"count": 60, "seed": 3}}), STOCK_LIMITS_DEG)
     steps = np.abs(np.diff(poses.q_deg, axis=0))
     assert steps.min() >= 2.0
     assert poses.sequence.total_s < poses.sequence.unordered_s
@@ -153,9 +154,10 @@ def test_sequencing_beats_the_generated_order_and_changes_every_joint() -> None:
 
 
 def test_optimal_poses_are_better_conditioned_than_random_ones() -> None:
-    cube = plan_poses(validate({"poses": {"count": 40, "seed": 2}}))
+    cube = plan_poses(validate({"poses": {"count": 40, "seed": 2}}), STOCK_LIMITS_DEG)
     optimal = plan_poses(
-        validate({"poses": {"generator": "optimal", "count": 40, "candidates": 300, "seed": 2}})
+        validate({"poses": {"generator": "optimal", "count": 40, "candidates": 300, "seed": 2}}),
+        STOCK_LIMITS_DEG,
     )
     assert optimal.identifiability.condition < cube.identifiability.condition
     assert (
@@ -174,6 +176,7 @@ def test_pose_planning_tells_each_stage_and_how_far_it_is() -> None:
     told: list[str] = []
     plan_poses(
         validate({"poses": {"generator": "optimal", "count": 40, "candidates": 200, "seed": 2}}),
+        STOCK_LIMITS_DEG,
         told.append,
     )
     assert told[:3] == [
@@ -234,9 +237,9 @@ def test_the_motion_time_estimate_counts_the_unidirectional_lead_ins() -> None:
     from katanad.poses.sequence import move_time
 
     doc = {"poses": {"count": 40, "seed": 3}}
-    free = plan_poses(validate(doc)).sequence
+    free = plan_poses(validate(doc), STOCK_LIMITS_DEG).sequence
     plan = validate(doc | {"motion": {"final_approach": "unidirectional"}})
-    poses = plan_poses(plan)
+    poses = plan_poses(plan, STOCK_LIMITS_DEG)
     s = poses.sequence
     assert free.lead_in_s == 0.0
     one_lead_in = float(move_time(np.full(5, 2.0), plan.motion.profile()))
@@ -250,7 +253,6 @@ def test_the_motion_time_estimate_counts_the_unidirectional_lead_ins() -> None:
 
 def test_a_pose_is_commandable_only_if_compensation_and_lead_in_stay_inside_the_limits() -> None:
     from katanad.campaign.hardware import commandable
-    from katanad.kinematics.model import JOINT_LIMITS
 
     plan = validate(
         {
@@ -258,12 +260,17 @@ def test_a_pose_is_commandable_only_if_compensation_and_lead_in_stay_inside_the_
             "poses": {"joint_margin_deg": 2},
         }
     )
-    near_low = np.array([JOINT_LIMITS[:, 0] + 2.0])  # on the margin: the lead-in fits
-    near_high = np.array([JOINT_LIMITS[:, 1] - 2.0])
-    assert commandable(plan, near_low)[0] and commandable(plan, near_high)[0]
+    near_low = np.array([STOCK_LIMITS_DEG[:, 0] + 2.0])  # on the margin: the lead-in fits
+    near_high = np.array([STOCK_LIMITS_DEG[:, 1] - 2.0])
+    assert (
+        commandable(plan, STOCK_LIMITS_DEG, near_low)[0]
+        and commandable(plan, STOCK_LIMITS_DEG, near_high)[0]
+    )
     slack = np.array([0.0, 0.0, 0.6, 0.0, 0.0])  # joint 3 compensated by up to 0.6 deg
-    assert not commandable(plan, near_low, slack)[0]  # 2 - 1.5 - 0.6 below the limit
-    assert commandable(plan, near_high, slack)[0]
-    assert not commandable(plan, near_high, slack * 4)[0]
+    assert not commandable(plan, STOCK_LIMITS_DEG, near_low, slack)[
+        0
+    ]  # 2 - 1.5 - 0.6 below the limit
+    assert commandable(plan, STOCK_LIMITS_DEG, near_high, slack)[0]
+    assert not commandable(plan, STOCK_LIMITS_DEG, near_high, slack * 4)[0]
     free = validate({"poses": {"joint_margin_deg": 2}})
-    assert commandable(free, near_low, slack)[0]  # no lead-in
+    assert commandable(free, STOCK_LIMITS_DEG, near_low, slack)[0]  # no lead-in

@@ -106,7 +106,7 @@ def test_recording_survives_sigkill(tmp_path: Path) -> None:
         from katanad.recording.writer import CampaignRecorder
         rec = CampaignRecorder(Path({str(path)!r}), {{}})
         for i in range(1000):
-            rec.pose(PoseRecord(pose_index=i, q_deg=(0, 10, 20, 30, 40), encoder=(0,) * 5,
+            rec.pose(PoseRecord(pose_index=i, q_deg=(0, 10, 20, -30, 40), encoder=(0,) * 5,
                                 position_mm=(300, -200, 100), orientation_deg=None, samples=1,
                                 std_mm=(0, 0, 0)))
             if i == 7:
@@ -210,7 +210,7 @@ def test_foreign_channels_are_skipped_and_bad_pose_records_named_without_losing_
         'pose_index: expected an integer >= 0, got "abc"',
         "pose_index: missing",
         "expected a JSON object, got [1, 2, 3]",
-        "q_deg: joint 1 at 720 deg is outside its limits [-169.5, 169.5]",
+        "q_deg: joint 1 at 720 deg is outside its limits [-173.35, 165.65]",
         "not a JSON message",
     ):
         assert why in reasons

@@ -35,6 +35,7 @@ from service_fixtures import (
     stop_service,
     wait_idle,
 )
+from stock_arm import STOCK_WORKSPACE
 
 from katanad.poses.iso9283 import cube_poses
 from katanad.recording.writer import schema_text
@@ -291,7 +292,7 @@ def test_hostile_plans_sent_to_start_are_refused_small_and_fast(
 
 
 def write_poses(path: Path) -> None:
-    q = cube_poses(30, seed=5).q_deg
+    q = cube_poses(STOCK_WORKSPACE, 30, seed=5).q_deg
     rows = ["q1,q2,q3,q4,q5", *(",".join(f"{v:.4f}" for v in row) for row in q)]
     path.write_text("\n".join(rows) + "\n", encoding="utf-8")
 

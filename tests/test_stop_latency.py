@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 import yaml
 from campaign_plans import TRUTH, small_plan
+from stock_arm import AT_THE_STOPS
 
 from katanad.campaign.hardware import Hardware, connect, start_emulators
 from katanad.campaign.outcome import Outcome
@@ -35,7 +36,6 @@ from katanad.telemetry import CampaignTelemetry
 STOP_BOUND_S = 2.0  # the bound: request to run() returned, the arm holding
 #: Model angles of the mechanical stops homing drives to (protocols/katana450/README.md): an arm
 #: switched on there is homed at once, so a slow emulator spends its time in the first move.
-AT_THE_STOPS = [-169.5, 102.0, -122.5, -112.0, -168.0]
 
 
 def truth_file(tmp_path: Path, power_on_q_deg: list[float] | None = None) -> str:
@@ -176,7 +176,7 @@ def test_stop_during_homing_halts_within_2_s(tmp_path: Path) -> None:
 
 
 def test_stop_during_a_long_move_halts_within_2_s_and_resume_completes(tmp_path: Path) -> None:
-    slow = small_plan(bus={"speed": 0.05, "truth": truth_file(tmp_path, AT_THE_STOPS)})
+    slow = small_plan(bus={"speed": 0.05, "truth": truth_file(tmp_path, AT_THE_STOPS.tolist())})
     stopped = run_and_stop(slow, tmp_path / "c", lambda p: p.get("kind") == "started", 0.5)
     assert_stopped_and_holding(stopped)
     assert set(stopped.drive_states.values()) == {"quick_stop"}  # braked mid-move, all five
@@ -276,7 +276,7 @@ def test_resume_of_a_finished_campaign_changes_nothing(tmp_path: Path) -> None:
 @pytest.fixture
 def slow_plan_file(tmp_path: Path) -> Path:
     plan = small_plan(
-        bus={"speed": 0.05, "truth": truth_file(tmp_path, AT_THE_STOPS)},
+        bus={"speed": 0.05, "truth": truth_file(tmp_path, AT_THE_STOPS.tolist())},
         output={"directory": str(tmp_path / "out")},
     )
     path = tmp_path / "plan.yaml"

@@ -21,7 +21,7 @@ from katanad.kinematics.model import NOMINAL, PAPER_TABLE2, parameters_from_mapp
 
 TRUTH = Truth(params=parameters_from_mapping(PAPER_TABLE2), name="paper-table2")
 PHYSICS = TruthPhysics(TRUTH)
-POSES = np.array([[35.0, 60.0, -45.0, 20.0, -90.0], [-80.0, 20.0, 70.0, -60.0, 120.0]])
+POSES = np.array([[35.0, 60.0, -45.0, 20.0, -90.0], [-80.0, 20.0, 70.0, -60.0, -120.0]])
 
 
 def test_tracker_reports_the_moved_arm_where_the_truth_model_puts_it() -> None:

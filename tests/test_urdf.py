@@ -13,6 +13,7 @@ import pytest
 import yourdfpy
 from campaign_plans import small_plan
 from cli import run_katanad
+from scipy.spatial.transform import Rotation
 
 from katanad.arm.coding import counts_to_model
 from katanad.arm.kni_arm import JointMapping
@@ -98,7 +99,64 @@ def test_the_urdf_target_is_where_katanads_fk_puts_the_tool(tmp_path: Path, mode
     np.testing.assert_allclose(got, expected, atol=1e-6, rtol=0)
 
 
-def test_limits_and_names_are_katana_descriptions(tmp_path: Path) -> None:
+#: katana_description's chain of the Katana 450 6M90A, from its published numbers
+#: (katana_450_6m90a.urdf.xacro): per joint, origin xyz (m) and rpy (rad), axis z; and the
+#: joint limits (rad) it publishes, KNI's encoder ranges of a stock arm.
+PUBLISHED_CHAIN = (
+    ((0.0, 0.0, 0.2015), (0.0, 0.0, 0.0)),
+    ((0.0, 0.0, 0.0), (math.pi / 2, 0.0, 0.0)),
+    ((0.19, 0.0, 0.0), (0.0, 0.0, 0.0)),
+    ((0.139, 0.0, 0.0), (math.pi, 0.0, 0.0)),
+    ((0.1473, 0.0, 0.0), (math.pi / 2, 0.0, -math.pi / 2)),
+)
+PUBLISHED_LIMITS = (
+    (-3.025528, 2.891097),
+    (-0.135228, 2.168572),
+    (-2.221804, 2.054223),
+    (-2.033309, 1.876133),
+    (-2.993240, 2.870985),
+)
+LINKS = (
+    "katana_motor1_pan_link",
+    "katana_motor2_lift_link",
+    "katana_motor3_lift_link",
+    "katana_motor4_lift_link",
+    "katana_motor5_wrist_roll_link",
+)
+
+
+def _published_frames(values: np.ndarray) -> list[np.ndarray]:
+    """Each arm link's frame (4x4, m) in katana_base_link at ROS joint values (5,), by
+    katana_description's chain."""
+    frame, frames = np.eye(4), []
+    for (xyz, rpy), value in zip(PUBLISHED_CHAIN, values, strict=True):
+        origin = np.eye(4)
+        origin[:3, :3] = Rotation.from_euler("xyz", rpy).as_matrix()
+        origin[:3, 3] = xyz
+        turn = np.eye(4)
+        turn[:3, :3] = Rotation.from_euler("z", value).as_matrix()
+        frame = frame @ origin @ turn
+        frames.append(frame)
+    return frames
+
+
+def test_at_nominal_every_link_frame_is_katana_descriptions(tmp_path: Path) -> None:
+    write_parameters(tmp_path / "p.yaml", NOMINAL, {})
+    done = run_katanad("urdf", str(tmp_path / "p.yaml"), "--out", str(tmp_path / "k.urdf"))
+    assert done.returncode == 0, done.stderr
+    robot = yourdfpy.URDF.load(str(tmp_path / "k.urdf"), load_meshes=False)
+    rng = np.random.default_rng(12)
+    lows, highs = np.array(PUBLISHED_LIMITS).T
+    for values in rng.uniform(lows, highs, (25, 5)):
+        robot.update_cfg(dict(zip(JOINTS, values, strict=True)))
+        for link, expected in zip(LINKS, _published_frames(values), strict=True):
+            got = np.asarray(robot.get_transform(link, "katana_base_link"))
+            np.testing.assert_allclose(got[:3, 3] * 1000.0, expected[:3, 3] * 1000.0, atol=1e-6)
+            turned = Rotation.from_matrix(got[:3, :3].T @ expected[:3, :3]).magnitude()
+            assert math.degrees(turned) < 1e-6, link
+
+
+def test_limits_names_meshes_and_inertials_are_katana_descriptions(tmp_path: Path) -> None:
     write_parameters(tmp_path / "p.yaml", NOMINAL, {})
     assert (
         run_katanad("urdf", str(tmp_path / "p.yaml"), "--out", str(tmp_path / "k.urdf")).returncode
@@ -106,11 +164,19 @@ def test_limits_and_names_are_katana_descriptions(tmp_path: Path) -> None:
     )
     robot = yourdfpy.URDF.load(str(tmp_path / "k.urdf"), load_meshes=False)
     assert robot.base_link == "katana_base_link"
-    assert list(robot.actuated_joint_names) == list(JOINTS)
+    assert list(robot.actuated_joint_names)[:5] == list(JOINTS)
     limits = [(robot.joint_map[n].limit.lower, robot.joint_map[n].limit.upper) for n in JOINTS]
-    # Joint 1's KNI range is angleOffset 6.65 deg over 339 deg; ROS subtracts pi.
-    assert limits[0] == pytest.approx(
-        (math.radians(6.65) - math.pi, math.radians(345.65) - math.pi)
+    # The stock configuration's encoder ranges (KNI truncates the far end to a count), as the
+    # ROS values katana_description publishes.
+    np.testing.assert_allclose(limits, PUBLISHED_LIMITS, atol=2e-6)
+    for link in ("katana_base_link", *LINKS, "katana_gripper_link"):
+        (visual,) = robot.link_map[link].visuals
+        assert visual.geometry.mesh.filename == (
+            f"package://katana_description/meshes/katana/{link}.stl"
+        )
+    assert robot.link_map["katana_motor2_lift_link"].inertial.mass == pytest.approx(0.80174941875)
+    assert {"katana_gripper_tool_frame", "katana_r_finger_link", "katana_l_finger_link"} <= set(
+        robot.link_map
     )
     text = (tmp_path / "k.urdf").read_text(encoding="utf-8")
     assert "p.yaml" in text.split("-->")[0]  # the header names the calibration

@@ -38,14 +38,19 @@ import numpy as np
 import scipy
 from bench_timing import Table, Timing, fmt_ms, measure
 
+from katanad.arm.coding import STOCK_LIMITS_DEG
 from katanad.calibration.identify import Options, identify
 from katanad.calibration.influence import influence
 from katanad.kinematics.forward import forward_kinematics, linearise
 from katanad.kinematics.inverse import inverse_kinematics
-from katanad.kinematics.model import JOINT_LIMITS, PAPER_TABLE2, parameters_from_mapping
-from katanad.poses.iso9283 import cube_poses, largest_cube
+from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
+from katanad.poses.iso9283 import WorkspaceLimits, cube_poses, largest_cube
 from katanad.poses.sequence import Motion, sequence_poses
 from katanad.simulation import simulate_measurements
+
+#: Where a stock Katana 450 reaches (its joint ranges, the plan defaults).
+STOCK_WORKSPACE = WorkspaceLimits.of(STOCK_LIMITS_DEG)
+
 
 GROUPS = ("core", "kinematics", "peers", "scaling", "files", "campaign", "memory")
 Case = tuple[str, Callable[[], object], str]
@@ -56,9 +61,9 @@ MOTION = Motion(np.full(5, 30.0), np.full(5, 60.0))
 def core_cases() -> list[Case]:
     truth = parameters_from_mapping(PAPER_TABLE2)
     rng = np.random.default_rng(0)
-    poses = cube_poses(118, seed=1)
+    poses = cube_poses(STOCK_WORKSPACE, 118, seed=1)
     data, _ = simulate_measurements(poses.q_deg, truth, rng)
-    q100k = rng.uniform(JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1], (100_000, 5))
+    q100k = rng.uniform(STOCK_LIMITS_DEG[:, 0], STOCK_LIMITS_DEG[:, 1], (100_000, 5))
     pitch = poses.q_deg[:, 1:4].sum(axis=1)
     return [
         ("FK, 1 configuration", lambda: forward_kinematics(poses.q_deg[:1]), "-"),
@@ -67,12 +72,16 @@ def core_cases() -> list[Case]:
         ("FK + Jacobian, 118 configurations", lambda: linearise(poses.q_deg), "-"),
         (
             "IK, 1 target",
-            lambda: inverse_kinematics(poses.targets_mm[:1], pitch[:1], poses.q_deg[:1, 4]),
+            lambda: inverse_kinematics(
+                poses.targets_mm[:1], pitch[:1], poses.q_deg[:1, 4], limits_deg=STOCK_LIMITS_DEG
+            ),
             "-",
         ),
         (
             "IK, 118 targets (batch)",
-            lambda: inverse_kinematics(poses.targets_mm, pitch, poses.q_deg[:, 4]),
+            lambda: inverse_kinematics(
+                poses.targets_mm, pitch, poses.q_deg[:, 4], limits_deg=STOCK_LIMITS_DEG
+            ),
             "-",
         ),
         ("influence analysis, 118 poses", lambda: influence(poses.q_deg), "-"),
@@ -87,11 +96,11 @@ def core_cases() -> list[Case]:
             lambda: identify(data, options=Options("influence")),
             "< 1 s",
         ),
-        ("118 cube poses (cube cached)", lambda: cube_poses(118, seed=1), "-"),
+        ("118 cube poses (cube cached)", lambda: cube_poses(STOCK_WORKSPACE, 118, seed=1), "-"),
         ("sequencing 118 poses", lambda: sequence_poses(poses.q_deg, MOTION), "-"),
         (
             "pose generation + sequencing, 118 poses",
-            lambda: sequence_poses(cube_poses(118, seed=1).q_deg, MOTION),
+            lambda: sequence_poses(cube_poses(STOCK_WORKSPACE, 118, seed=1).q_deg, MOTION),
             "-",
         ),
         ("largest ISO 9283 cube (uncached)", lambda: largest_cube.__wrapped__(), "-"),

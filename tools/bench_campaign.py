@@ -45,15 +45,20 @@ import yaml
 from bench_timing import Table, Timing
 from can.broadcastmanager import ThreadBasedCyclicSendTask
 
+from katanad.arm.coding import STOCK_LIMITS_DEG
 from katanad.campaign.hardware import Emulators, Hardware, connect, start_emulators
 from katanad.campaign.runner import Campaign
 from katanad.drivers.emulator.tracker import TrackerEmulator
 from katanad.interchange.csv import write_measurements
 from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
 from katanad.plan import Plan, validate
-from katanad.poses.iso9283 import cube_poses
+from katanad.poses.iso9283 import WorkspaceLimits, cube_poses
 from katanad.simulation import simulate_measurements
 from katanad.telemetry import CampaignTelemetry, open_session
+
+#: Where a stock Katana 450 reaches (its joint ranges, the plan defaults).
+STOCK_WORKSPACE = WorkspaceLimits.of(STOCK_LIMITS_DEG)
+
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO_PLAN = ROOT / "config" / "plans" / "demo.yaml"
@@ -614,7 +619,7 @@ def memory_table(repeat: int) -> tuple[Table, dict[str, Any]]:
         plan_file.write_text(yaml.safe_dump(doc), encoding="utf-8")
         truth = parameters_from_mapping(PAPER_TABLE2)
         rng = np.random.default_rng(1)
-        data, _ = simulate_measurements(cube_poses(118, seed=1).q_deg, truth, rng)
+        data, _ = simulate_measurements(cube_poses(STOCK_WORKSPACE, 118, seed=1).q_deg, truth, rng)
         csv = work / "poses.csv"
         write_measurements(csv, data)
         cases = {

@@ -14,16 +14,16 @@ from typing import Any
 import numpy as np
 from bench_timing import Table, measure
 
+from katanad.arm.coding import STOCK_LIMITS_DEG
 from katanad.calibration.problem import Measurements
 from katanad.interchange.csv import read_measurements, write_measurements
-from katanad.kinematics.model import JOINT_LIMITS
 
 CSV_ROWS = (20_000, 40_000, 400_000)
 
 
 def _measurements(rows: int) -> Measurements:
     rng = np.random.default_rng(rows)
-    q = rng.uniform(JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1], (rows, 5))
+    q = rng.uniform(STOCK_LIMITS_DEG[:, 0], STOCK_LIMITS_DEG[:, 1], (rows, 5))
     position = rng.uniform(-400.0, 400.0, (rows, 3))
     return Measurements(q, position, None, tuple(f"p{i}" for i in range(rows)))
 

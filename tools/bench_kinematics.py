@@ -39,13 +39,25 @@ import numpy as np
 from bench_campaign import ROOT, peak_rss_mib
 from bench_timing import Table, fmt_ms, measure, measure_interleaved, ratio
 
+from katanad.arm.coding import STOCK_LIMITS_DEG
 from katanad.calibration.identify import Options, identify
 from katanad.interchange.csv import write_measurements
 from katanad.kinematics import forward, inverse
 from katanad.kinematics.forward import forward_kinematics
-from katanad.kinematics.model import JOINT_LIMITS, NOMINAL, PAPER_TABLE2, parameters_from_mapping
-from katanad.poses.iso9283 import cube_poses
+from katanad.kinematics.model import NOMINAL, PAPER_TABLE2, parameters_from_mapping
+from katanad.poses.iso9283 import WorkspaceLimits, cube_poses
 from katanad.simulation import simulate_measurements
+
+#: Where a stock Katana 450 reaches (its joint ranges, the plan defaults).
+STOCK_WORKSPACE = WorkspaceLimits.of(STOCK_LIMITS_DEG)
+
+
+def shrunk(factor: float) -> tuple[np.ndarray, np.ndarray]:
+    """A stock arm's joint ranges shrunk about their middles by ``factor``."""
+    middle = STOCK_LIMITS_DEG.mean(axis=1)
+    half = (STOCK_LIMITS_DEG[:, 1] - STOCK_LIMITS_DEG[:, 0]) / 2 * factor
+    return middle - half, middle + half
+
 
 IK_TOLERANCE_MM = 1e-6
 IK_ROUNDS = 3
@@ -64,7 +76,7 @@ def fk_table(repeat: int, rng: np.random.Generator) -> tuple[Table, dict[str, An
     )
     headline: dict[str, Any] = {}
     for n in FK_SIZES:
-        q = rng.uniform(JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1], (n, 5))
+        q = rng.uniform(STOCK_LIMITS_DEG[:, 0], STOCK_LIMITS_DEG[:, 1], (n, 5))
         timings = measure_interleaved(
             {
                 "forward_kinematics": partial(forward_kinematics, q, params),
@@ -90,7 +102,7 @@ def fk_table(repeat: int, rng: np.random.Generator) -> tuple[Table, dict[str, An
 def _workspace_targets(
     params: np.ndarray, count: int, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    q = rng.uniform(JOINT_LIMITS[:, 0] * 0.9, JOINT_LIMITS[:, 1] * 0.9, (count, 5))
+    q = rng.uniform(*shrunk(0.9), (count, 5))
     return forward_kinematics(q, params).position, q[:, 1:4].sum(axis=1), q[:, 4]
 
 
@@ -98,12 +110,21 @@ def _ik_paths(
     params: np.ndarray, targets: np.ndarray, pitch: np.ndarray, roll: np.ndarray
 ) -> dict[str, IKCall]:
     def scalar(k: int) -> inverse.IKResult:
-        return inverse.inverse_kinematics(targets[k], pitch[k], roll[k], params)
+        return inverse.inverse_kinematics(
+            targets[k], pitch[k], roll[k], params, limits_deg=STOCK_LIMITS_DEG
+        )
 
     def vectorised(k: int) -> inverse.IKResult:
         rows = slice(k, k + 1)
         return inverse._solve_many(
-            targets[rows], pitch[rows], roll[rows], params, 0.0, IK_TOLERANCE_MM, 20
+            targets[rows],
+            pitch[rows],
+            roll[rows],
+            params,
+            inverse._ranges(STOCK_LIMITS_DEG),
+            0.0,
+            IK_TOLERANCE_MM,
+            20,
         )
 
     return {"scalar path": scalar, "vectorised path (before)": vectorised}
@@ -154,13 +175,15 @@ def ik_tables(rng: np.random.Generator, count: int = 300) -> tuple[list[Table], 
 
         targets, pitch, roll = _workspace_targets(params, count * 4, rng)
         one = [
-            inverse.inverse_kinematics(targets[k], pitch[k], roll[k], params)
+            inverse.inverse_kinematics(
+                targets[k], pitch[k], roll[k], params, limits_deg=STOCK_LIMITS_DEG
+            )
             for k in range(len(targets))
         ]
         ok_one = np.array([r.ok[0] for r in one])
         q_one = np.concatenate([r.q for r in one])
         residual_one = np.array([r.residual_mm[0] for r in one])
-        many = inverse.inverse_kinematics(targets, pitch, roll, params)
+        many = inverse.inverse_kinematics(targets, pitch, roll, params, limits_deg=STOCK_LIMITS_DEG)
         same_ok = int(np.sum(ok_one == many.ok))
         both = ok_one & many.ok
         dq = float(np.abs(q_one[both] - many.q[both]).max()) if both.any() else float("nan")
@@ -202,7 +225,9 @@ def scaling_table(repeat: int) -> tuple[Table, dict[str, Any]]:
     headline: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for sets in SCALING_SETS:
-            q = np.concatenate([cube_poses(118, seed=seed).q_deg for seed in range(1, sets + 1)])
+            q = np.concatenate(
+                [cube_poses(STOCK_WORKSPACE, 118, seed=seed).q_deg for seed in range(1, sets + 1)]
+            )
             data, _ = simulate_measurements(q, truth, np.random.default_rng(sets))
             timing = measure(partial(identify, data, options=LM), repeat)
             tracemalloc.start()

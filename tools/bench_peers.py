@@ -27,20 +27,24 @@ from typing import Any
 import numpy as np
 from bench_timing import Table, measure_interleaved, ratio
 
+from katanad.arm.coding import STOCK_LIMITS_DEG
 from katanad.calibration.identify import CalibrationResult, Options, identify
 from katanad.calibration.problem import Measurements
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import (
     INDEX,
-    JOINT_LIMITS,
     NOMINAL,
     PAPER_PARAMETERS,
     PAPER_TABLE2,
     FloatArray,
     parameters_from_mapping,
 )
-from katanad.poses.iso9283 import cube_poses
+from katanad.poses.iso9283 import WorkspaceLimits, cube_poses
 from katanad.simulation import simulate_measurements
+
+#: Where a stock Katana 450 reaches (its joint ranges, the plan defaults).
+STOCK_WORKSPACE = WorkspaceLimits.of(STOCK_LIMITS_DEG)
+
 
 #: The MDH links 1..5 as (alpha_{i-1}, a_{i-1}, theta_i, d_i) names; None: d = 0 (Hayati links).
 MDH_LINKS: tuple[tuple[str, str, str, str | None], ...] = (
@@ -169,7 +173,7 @@ def peer_fk(params: FloatArray) -> dict[str, Callable[[FloatArray], FloatArray]]
 
 
 def random_configurations(count: int, rng: np.random.Generator) -> FloatArray:
-    q: FloatArray = rng.uniform(JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1], (count, 5))
+    q: FloatArray = rng.uniform(STOCK_LIMITS_DEG[:, 0], STOCK_LIMITS_DEG[:, 1], (count, 5))
     return q
 
 
@@ -247,8 +251,12 @@ class CalibrationData:
 def calibration_data(seed: int = 1) -> CalibrationData:
     truth = parameters_from_mapping(MDH_TRUTH)
     rng = np.random.default_rng(seed)
-    calibration, _ = simulate_measurements(cube_poses(118, seed=seed).q_deg, truth, rng)
-    validation, _ = simulate_measurements(cube_poses(118, seed=seed + 1).q_deg, truth, rng)
+    calibration, _ = simulate_measurements(
+        cube_poses(STOCK_WORKSPACE, 118, seed=seed).q_deg, truth, rng
+    )
+    validation, _ = simulate_measurements(
+        cube_poses(STOCK_WORKSPACE, 118, seed=seed + 1).q_deg, truth, rng
+    )
     return CalibrationData(calibration, validation)
 
 

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from katanad.arm.coding import counts_to_model, model_to_counts_exact
+from katanad.arm.coding import STOCK_LIMITS_DEG, counts_to_model, model_to_counts_exact
 from katanad.calibration.identify import METHODS, CalibrationResult, Options, identify, pose_errors
 from katanad.calibration.influence import influence
 from katanad.calibration.methods import PaperOptions
@@ -47,10 +47,14 @@ from katanad.kinematics.model import (
     parameters_from_mapping,
 )
 from katanad.plots import plot_influence, plot_pose_errors
-from katanad.poses.iso9283 import cube_poses, largest_cube
+from katanad.poses.iso9283 import WorkspaceLimits, cube_poses, largest_cube
 from katanad.poses.sequence import Motion, sequence_poses
 from katanad.simulation import simulate_measurements
 from katanad.tables import calibration_report, error_table
+
+#: Where a stock Katana 450 reaches (its joint ranges, the plan defaults).
+STOCK_WORKSPACE = WorkspaceLimits.of(STOCK_LIMITS_DEG)
+
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -65,8 +69,12 @@ PAPER_TABLE4 = {
 def run(seed: int, passes: int) -> tuple[list[CalibrationResult], Measurements, Measurements]:
     truth = parameters_from_mapping(PAPER_TABLE2)
     rng = np.random.default_rng(seed)
-    calibration, _ = simulate_measurements(cube_poses(118, seed=seed).q_deg, truth, rng)
-    validation, _ = simulate_measurements(cube_poses(118, seed=seed + 1).q_deg, truth, rng)
+    calibration, _ = simulate_measurements(
+        cube_poses(STOCK_WORKSPACE, 118, seed=seed).q_deg, truth, rng
+    )
+    validation, _ = simulate_measurements(
+        cube_poses(STOCK_WORKSPACE, 118, seed=seed + 1).q_deg, truth, rng
+    )
     paper = PaperOptions(passes=passes)
     results = [identify(calibration, validation, Options(m, paper=paper)) for m in METHODS]
     oracle = pose_errors(validation, extend(truth))
@@ -86,7 +94,7 @@ def beyond_geometry(seed: int) -> dict[str, float]:
     rng = np.random.default_rng(seed)
     sets = []
     for offset in (0, 1):
-        planned = cube_poses(118, seed=seed + offset).q_deg
+        planned = cube_poses(STOCK_WORKSPACE, 118, seed=seed + offset).q_deg
         q = planned[sequence_poses(planned, Motion(np.full(5, 30.0), np.full(5, 60.0))).order]
         approach = np.sign(np.diff(np.vstack([q[-1:], q]), axis=0))
         counts = model_to_counts_exact(q) + rng.uniform(-2.0, 2.0, q.shape)  # servo settling
@@ -136,7 +144,7 @@ def main() -> int:
     parser.add_argument("--plots", type=Path, help="directory for the figures")
     args = parser.parse_args()
 
-    cube = largest_cube()
+    cube = largest_cube(STOCK_WORKSPACE)
     print(
         f"ISO 9283 cube: side {cube.side:.0f} mm, corner {np.round(cube.corner, 1).tolist()} mm "
         "(nominal base frame); 118 calibration + 118 held-out poses, "

@@ -53,8 +53,9 @@ class ArmEmulator:
     instantly). ``state_dir`` holds the arm's non-volatile memory (the stored model); None keeps
     it in RAM for this instance. ``seed`` draws the servos' settling residuals.
     ``without_effects``: joint nodes with firmware from before the joint-effects object 0x2103
-    (their object dictionary lacks it: an SDO to it aborts 0x06020000). The stored model, 0x2103
-    included, is only stored: the physics never reads it.
+    (their object dictionary lacks it: an SDO to it aborts 0x06020000); ``without_convention``:
+    nodes with firmware from before the model-convention object 0x2104, likewise. The stored
+    model, 0x2103 and 0x2104 included, is only stored: the physics never reads it.
     Close it (or use it as a context manager) to stop its threads.
     """
 
@@ -66,10 +67,14 @@ class ArmEmulator:
         state_dir: Path | None = None,
         seed: int = 0,
         without_effects: Collection[int] = (),
+        without_convention: Collection[int] = (),
     ) -> None:
         unknown = sorted(set(without_effects) - set(JOINT_NODES))
         if unknown:
             raise ValueError(f"only joint nodes {list(JOINT_NODES)} hold 0x2103, not {unknown}")
+        unknown = sorted(set(without_convention) - set(ALL_NODES))
+        if unknown:
+            raise ValueError(f"the nodes are {list(ALL_NODES)}, not {unknown}")
         self.physics = physics
         self.clock = Clock(speed)
         self.faults = Faults()
@@ -86,6 +91,8 @@ class ArmEmulator:
             dictionary = canopen.import_od(str(eds_for_node(node_id)), node_id)
             if node_id in without_effects:
                 del dictionary[co.JOINT_EFFECTS]
+            if node_id in without_convention:
+                del dictionary[co.MODEL_CONVENTION]
             node = canopen.LocalNode(node_id, dictionary)
             self.network.add_node(node)
             self.nodes[node_id] = node

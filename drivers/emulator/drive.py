@@ -14,7 +14,7 @@ import numpy as np
 
 from ..katana import cia402 as co
 from ..katana.cia402 import Control, Status
-from ..katana.encoding import COUNTS_PER_DEG, ENCODER_OFFSET
+from ..katana.encoding import ENCODER_OFFSET
 from .faults import Faults
 from .motion import Brake, Clock, Trapezoid, hold
 from .registers import Registers
@@ -68,7 +68,7 @@ class Drive:
         self.segment: Trapezoid | Brake = hold(start_counts)
         self.t0 = clock.now()
         self.target = round(start_counts)
-        self.direction = 1.0  # sign of the last travel in joint-angle degrees (backlash side)
+        self.direction = 1.0  # sign of the last travel in encoder counts (backlash side)
         self.referenced = False
         self.encoder_shift = -round(start_counts)  # unreferenced encoders read 0 at power-on
         self.blocked_at: float | None = None
@@ -131,7 +131,7 @@ class Drive:
         # counts would be crossed, which this model does not do). Turning the side on a settling
         # residual's sign would flip it at random on every retried pose.
         if abs(target - here) > 2 * _HOLD_ERROR_COUNTS:
-            self.direction = math.copysign(1.0, (target - here) / COUNTS_PER_DEG[self.i])
+            self.direction = math.copysign(1.0, target - here)
         self.blocked_at = None
         if self.joint in self.faults.collisions:
             self.faults.collisions.discard(self.joint)

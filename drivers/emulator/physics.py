@@ -42,6 +42,6 @@ class ArmPhysics(Protocol):
     def tool_pose(self, counts: FloatArray, directions: FloatArray) -> ToolPose:
         """The tool's real pose with the motors at ``counts`` (5,), fractional, in the referenced
         frame, each joint last travelling in ``directions`` (5,): +1 or -1, the sign of the
-        travel in joint-angle degrees (backlash takes up play against it). Position (3,) in mm,
+        travel in encoder counts (backlash takes up play against it). Position (3,) in mm,
         rotation (3, 3), in the robot's base frame."""
         ...

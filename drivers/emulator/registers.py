@@ -15,11 +15,12 @@ from ..errors import DriverInputError
 from ..katana import cia402 as co
 
 #: Registers persisted by a 0x1010 store: the arm's kinematic model (each node stores those its
-#: object dictionary has: the joint effects 0x2103 are on the joint nodes only).
+#: object dictionary has: the joint effects 0x2103 are on the joint nodes only). A memory stored
+#: before the model convention 0x2104 brings it up at its default: the old convention.
 PERSISTED = (
     [(co.LINK_PARAMETERS, s) for s in range(1, 6)]
     + [(co.JOINT_EFFECTS, s) for s in (1, 2)]
-    + [(co.CALIBRATION_STAMP, 0), (co.CALIBRATION_ID, 0)]
+    + [(co.CALIBRATION_STAMP, 0), (co.CALIBRATION_ID, 0), (co.MODEL_CONVENTION, 0)]
 )
 
 

@@ -25,6 +25,12 @@ CALIBRATION_ID = 0x2102
 #: Joint nodes only: sub 1 compliance (deg per N·m of gravity torque), sub 2 backlash (deg of full
 #: play), REAL32. Firmware from before it has no such object (SDO abort 0x06020000).
 JOINT_EFFECTS = 0x2103
+#: Every node, UNSIGNED8: the joint convention its stored model (0x2100, 0x2103) is counted in.
+#: 2 the arm's own (Neuronics' modified-DH joint angles), what the driver writes; 1, the default,
+#: katanad's earlier one (KNI's angle plus a per-joint shift), which a model stored before the
+#: object existed is counted in. Firmware from before it has no such object (SDO abort
+#: 0x06020000).
+MODEL_CONVENTION = 0x2104
 
 # CiA 402 drive objects.
 CONTROLWORD = 0x6040

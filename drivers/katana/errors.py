@@ -3,7 +3,7 @@ CLI message says *which* joint collided, fell silent or refused a value."""
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import Enum
 
@@ -70,6 +70,17 @@ class NotEnabledError(BusError):
 class HaltedError(BusError, ArmHaltedError):
     """The arm was halted (``halt()`` or ``request_halt()``): it holds, and every move is refused
     until ``recover()``."""
+
+
+class ModelConventionError(BusError):
+    """Nodes hold a written model (stamp non-zero) that is not counted in the arm's own joint
+    convention (their model-convention object 0x2104 absent, or not 2): katanad's earlier
+    convention counted the joint zeros from another angle base, so the model is refused on read,
+    never taken as if it were in this one. ``nodes`` names them all."""
+
+    def __init__(self, nodes: Sequence[int], message: str) -> None:
+        super().__init__(nodes[0] if len(nodes) == 1 else None, message, nodes_text(nodes))
+        self.nodes = tuple(nodes)
 
 
 class Holds(Enum):

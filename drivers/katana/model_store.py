@@ -1,11 +1,18 @@
 """The kinematic model the arm's nodes store (0x2100 link record, 0x2101 stamp, 0x2102
-calibration id, and on the joint nodes 0x2103 joint effects), read, and written all or nothing:
-verified by read-back, stored (0x1010), rolled back node by node on any failure, with an account
-of what each node holds afterwards.
+calibration id, 0x2104 model convention, and on the joint nodes 0x2103 joint effects), read, and
+written all or nothing: verified by read-back, stored (0x1010), rolled back node by node on any
+failure, with an account of what each node holds afterwards.
 
 A joint node whose firmware predates 0x2103 answers it with SDO abort 0x06020000 ("object does
 not exist"): its effects read as zero, a model with none (a purely geometric one) is written
 without them, and one with any is refused before anything is written.
+
+Every write sets 0x2104 to the arm's own joint convention (``ARM_CONVENTION``). A node that
+holds a written model (stamp non-zero) under any other, or without the object (firmware from
+before it), holds one an earlier katanad counted from another angle base: reading the model
+refuses it (``ModelConventionError``), and a write to a node without the object is refused
+before anything is written. A node never written (stamp 0, the factory's nominal model) reads
+the same under either.
 """
 
 from __future__ import annotations
@@ -22,7 +29,14 @@ from canopen.sdo.exceptions import SdoAbortedError
 from . import cia402 as od
 from .cia402 import ALL_NODES, JOINT_NODES
 from .encoding import RECORD_SLOTS, as_real32, check_real32
-from .errors import BusError, Holds, ParameterWriteError, WriteOutcome, nodes_text
+from .errors import (
+    BusError,
+    Holds,
+    ModelConventionError,
+    ParameterWriteError,
+    WriteOutcome,
+    nodes_text,
+)
 from .link import NodeLink
 
 #: Values in a joint node's 0x2103 record: compliance (deg per N·m), backlash (deg).
@@ -31,16 +45,20 @@ EFFECT_SLOTS = 2
 NO_EFFECT_VALUES: tuple[float, float] = (0.0, 0.0)
 #: SDO abort code of an object the node does not have (CiA 301).
 _ABORT_NO_OBJECT = 0x06020000
+#: The joint convention (0x2104) of every model this driver writes: the arm's own.
+ARM_CONVENTION = 2
 
 
 class _NodeModel(NamedTuple):
-    """One node's stored model: its five 0x2100 values, stamp (0x2101), calibration id (0x2102)
-    and, on a joint node, its two 0x2103 values (the gripper has none: ``()``)."""
+    """One node's stored model: its five 0x2100 values, stamp (0x2101), calibration id (0x2102),
+    on a joint node its two 0x2103 values (the gripper has none: ``()``), and the convention it
+    is counted in (0x2104; None: the node has no such object)."""
 
     record: tuple[float, ...]
     stamp: int
     cal: int
     effects: tuple[float, ...]
+    convention: int | None
 
 
 #: The stamp a node holds while its link record or joint effects are being written (UNSIGNED32
@@ -135,7 +153,13 @@ class ModelStore:
             record = tuple(float(sdo[od.LINK_PARAMETERS][s].raw) for s in range(1, 6))
             effects = self._read_effects(node_id)
             stamp, cal = int(sdo[od.CALIBRATION_STAMP].raw), int(sdo[od.CALIBRATION_ID].raw)
-        return _NodeModel(record, stamp, cal, effects)
+            try:
+                convention: int | None = int(sdo[od.MODEL_CONVENTION].raw)
+            except SdoAbortedError as exc:
+                if exc.code != _ABORT_NO_OBJECT:
+                    raise
+                convention = None
+        return _NodeModel(record, stamp, cal, effects, convention)
 
     def _read_effects(self, node_id: int) -> tuple[float, ...]:
         """A joint node's 0x2103 values; (0.0, 0.0) from a node without the object (noted in
@@ -154,8 +178,10 @@ class ModelStore:
         return compliance, float(sdo[od.JOINT_EFFECTS][2].raw)
 
     def read_model(self) -> StoredRecords:
-        """The kinematic model stored in the arm's nodes."""
+        """The kinematic model stored in the arm's nodes; ``ModelConventionError`` naming them if
+        any node holds a written model under another joint convention than the arm's own."""
         per_node = {n: self._read_node_model(n) for n in ALL_NODES}
+        _refuse_other_convention(per_node)
         return _stored_records(per_node, not self._without_effects)
 
     def write_node_model(
@@ -166,12 +192,14 @@ class ModelStore:
         cal: int,
         current: _NodeModel | None = None,
         effects: tuple[float, ...] | None = None,
+        convention: int | None = ARM_CONVENTION,
     ) -> None:
         """Download one node's record, joint effects (a joint node's two 0x2103 values; None:
         zero on a joint, none on the gripper), stamp and id, and verify them by reading back.
         With ``current`` (what the node holds), only what differs is sent; without it, a node
         known to lack 0x2103 is sent no effects (zero is what it reads as). While the record or
-        the effects are incomplete the stamp reads ``WRITING_STAMP``."""
+        the effects are incomplete the stamp reads ``WRITING_STAMP``. ``convention`` is the
+        node's 0x2104 (None: the node has none, nothing is sent)."""
         if effects is None:
             effects = NO_EFFECT_VALUES if node_id in JOINT_NODES else ()
         changed = [
@@ -187,6 +215,15 @@ class ModelStore:
             for sub, value in enumerate(effects, start=1)
             if was is None or was[sub - 1] != value
         ]
+        # The convention becomes the arm's before the stamp leaves what it was, and leaves it (a
+        # rollback) only once the old stamp is back: a node cut off at any point never holds a
+        # written model under another convention, which a read refuses (no opening the arm then
+        # to put it right).
+        to_convention = convention is not None and (
+            current is None or current.convention != convention
+        )
+        if to_convention and convention == ARM_CONVENTION:
+            self._download(node_id, od.MODEL_CONVENTION, 0, ARM_CONVENTION)
         if changed:
             self._download(node_id, od.CALIBRATION_STAMP, 0, WRITING_STAMP)
         for index, sub, value in changed:
@@ -195,7 +232,10 @@ class ModelStore:
             self._download(node_id, od.CALIBRATION_ID, 0, cal)
         if changed or current is None or current.stamp != stamp:
             self._download(node_id, od.CALIBRATION_STAMP, 0, stamp)
-        if self._read_node_model(node_id) != _NodeModel(record, stamp, cal, effects):
+        if to_convention and convention != ARM_CONVENTION:
+            assert convention is not None
+            self._download(node_id, od.MODEL_CONVENTION, 0, convention)
+        if self._read_node_model(node_id) != _NodeModel(record, stamp, cal, effects, convention):
             raise BusError(node_id, "read-back differs from what was written")
 
     def _download(self, node_id: int, index: int, sub: int, value: float) -> None:
@@ -236,7 +276,9 @@ class ModelStore:
         if stamp == WRITING_STAMP:
             raise ValueError(f"stamp 0x{WRITING_STAMP:X} is reserved: it marks a write under way")
         target = {
-            n: _NodeModel(stored_records[n], stamp, calibration_id, stored_effects.get(n, ()))
+            n: _NodeModel(
+                stored_records[n], stamp, calibration_id, stored_effects.get(n, ()), ARM_CONVENTION
+            )
             for n in ALL_NODES
         }
         in_use = dict.fromkeys(ALL_NODES, Holds.OLD)
@@ -246,6 +288,7 @@ class ModelStore:
             for node_id in ALL_NODES:
                 before[node_id] = self._read_node_model(node_id)
             self._refuse_effects_without_object(stored_effects)
+            _refuse_without_convention(before)
             for node_id in ALL_NODES:
                 _stop_if(should_stop)
                 in_use[node_id] = Holds.UNKNOWN
@@ -270,7 +313,13 @@ class ModelStore:
 
     def _write_node(self, node_id: int, model: _NodeModel, current: _NodeModel) -> None:
         self.write_node_model(
-            node_id, model.record, model.stamp, model.cal, current=current, effects=model.effects
+            node_id,
+            model.record,
+            model.stamp,
+            model.cal,
+            current=current,
+            effects=model.effects,
+            convention=model.convention,
         )
 
     def _refuse_effects_without_object(self, effects: Mapping[int, tuple[float, float]]) -> None:
@@ -340,6 +389,47 @@ class ModelStore:
         except BusError:
             return Holds.UNKNOWN
         return Holds.OLD if current == old else Holds.NEW if current == new else Holds.UNKNOWN
+
+
+def _refuse_other_convention(per_node: Mapping[int, _NodeModel]) -> None:
+    """``ModelConventionError`` naming every node that holds a written model (stamp non-zero)
+    not counted in the arm's own joint convention, and what its 0x2104 says."""
+    found: dict[int | None, list[int]] = {}
+    for node, model in per_node.items():
+        if model.stamp != 0 and model.convention != ARM_CONVENTION:
+            found.setdefault(model.convention, []).append(node)
+    if not found:
+        return
+    nodes = sorted(n for group in found.values() for n in group)
+    held = ", ".join(
+        f"absent on {nodes_text(group)} (firmware from before it)"
+        if convention is None
+        else f"{convention} on {nodes_text(group)}"
+        for convention, group in found.items()
+    )
+    raise ModelConventionError(
+        nodes,
+        f"{'holds' if len(nodes) == 1 else 'hold'} a model stored under katanad's old joint "
+        f"convention (model convention 0x{od.MODEL_CONVENTION:04X}: {held}; the arm's own is "
+        f"{ARM_CONVENTION}): its joint zeros theta1..theta5 are counted from another angle base, "
+        "and read as this convention's they would put every joint off; refused: a model the old "
+        "katanad stored cannot be converted exactly to the arm's convention, so this katanad "
+        "does not convert it",
+    )
+
+
+def _refuse_without_convention(before: Mapping[int, _NodeModel]) -> None:
+    """A BusError naming the nodes without 0x2104 (read just before: nothing has been written
+    yet): a model stored there would read back as one under the old convention."""
+    lacking = sorted(n for n, model in before.items() if model.convention is None)
+    if lacking:
+        raise BusError(
+            lacking[0],
+            f"{nodes_text(lacking)} {'has' if len(lacking) == 1 else 'have'} no model-convention "
+            f"object 0x{od.MODEL_CONVENTION:04X} (firmware from before it): a model stored there "
+            "would read back as one under katanad's old joint convention; update the firmware "
+            "first",
+        )
 
 
 def _stored_records(per_node: Mapping[int, _NodeModel], effects_supported: bool) -> StoredRecords:

@@ -7,12 +7,14 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 
 from katanad.arm.canopen_arm import CanopenArm
+from katanad.arm.coding import STOCK_LIMITS_DEG
 from katanad.arm.interface import Arm
-from katanad.arm.kni_arm import KniArm
+from katanad.arm.kni_arm import JointMapping, KniArm
 from katanad.arm.kni_store import KniStore
 from katanad.drivers.katana.config import ArmSettings, BusConfig
 from katanad.drivers.kni.link import SerialLine, TcpAddress, Where
 from katanad.errors import InputError
+from katanad.kinematics.model import FloatArray
 from katanad.plan import BusPlan
 
 #: Builds the arm of a bus section with the given driver settings.
@@ -42,8 +44,7 @@ def kni_where(bus: BusPlan) -> Where:
 def _kni(bus: BusPlan, settings: ArmSettings) -> Arm:
     if not bus.config:  # validation requires it; the in-process emulator supplies its own copy
         raise InputError("bus.config: a KNI arm needs its configuration file")
-    model = Path(bus.model) if bus.model else None
-    return KniArm(kni_where(bus), KniStore(Path(bus.config), model), settings)
+    return KniArm(kni_where(bus), _kni_store(bus), settings)
 
 
 BACKENDS: Mapping[str, ArmBackend] = {
@@ -53,6 +54,21 @@ BACKENDS: Mapping[str, ArmBackend] = {
     "emulator": _canopen,
     "kni": _kni,
 }
+
+
+def planned_joint_limits(bus: BusPlan) -> FloatArray:
+    """The joint limits (5, 2, model degrees) of the arm a bus section names, known without
+    connecting: a KNI arm's from its configuration file (a bad one is refused, naming it); a
+    CANopen arm's are the stock ranges its driver writes to the nodes, and so are those of the
+    emulators, which stand in for a stock arm. What a plan's poses are planned within."""
+    if bus.kind == "kni" and bus.config:
+        files = _kni_store(bus).read()
+        return JointMapping.of(files.config, files.base_angle_offsets_deg).limits_deg(files.config)
+    return STOCK_LIMITS_DEG
+
+
+def _kni_store(bus: BusPlan) -> KniStore:
+    return KniStore(Path(str(bus.config)), Path(bus.model) if bus.model else None)
 
 
 def arm_for(bus: BusPlan, settings: ArmSettings) -> Arm:

@@ -1,7 +1,13 @@
 """The arm interface over the CANopen driver (``katanad.drivers.katana``): model angles to and
 from encoder counts, the 23-vector to and from the nodes' 0x2100 records and the 10 joint
 effects to and from the joint nodes' 0x2103 (``katanad.arm.coding``),
-with Table 1's joint limits as the software limits the driver writes to the drives and checks."""
+with the stock arm's encoder ranges as the software limits the driver writes to the drives and
+checks.
+
+The records are counted in the arm's own joint convention, which every write marks in each
+node's 0x2104; a model an earlier katanad stored under its old one is refused by the driver's
+read (``ModelConventionError``, naming the nodes), so ``open()`` and ``read_model()`` never
+turn it into a model here."""
 
 from __future__ import annotations
 
@@ -14,6 +20,7 @@ from katanad.arm.coding import (
     counts_to_model,
     effect_records,
     effects_from_records,
+    limits_of,
     link_records,
     model_to_counts,
     params_from_records,
@@ -26,7 +33,10 @@ from katanad.drivers.katana.errors import BootError
 from katanad.drivers.katana.link import JointSample
 from katanad.drivers.katana.model_store import StoredRecords
 from katanad.drivers.katana.motion import check_limits
-from katanad.kinematics.model import JOINT_LIMITS, FloatArray
+from katanad.kinematics.model import FloatArray
+
+#: The soft limits the driver writes to the nodes (0x607D), in model angles.
+_LIMITS_DEG = limits_of(counts_to_model(SOFT_LIMITS_COUNTS.T).T)
 
 
 def _state(sample: JointSample) -> JointState:
@@ -73,6 +83,10 @@ class CanopenArm:
             raise BootError(None, "the arm is not open; open() first")
         return self._model
 
+    @property
+    def joint_limits_deg(self) -> FloatArray:
+        return _LIMITS_DEG
+
     # -- life cycle --------------------------------------------------------------------------
 
     def open(self) -> None:
@@ -113,8 +127,8 @@ class CanopenArm:
     # -- motion ------------------------------------------------------------------------------
 
     def check_limits(self, q_deg: FloatArray) -> FloatArray:
-        """``q_deg`` as a (5,) array if every joint is inside Table 1's joint limits."""
-        return check_limits(q_deg, JOINT_LIMITS, "deg", "joint angles")
+        """``q_deg`` as a (5,) array if every joint is inside the arm's joint limits."""
+        return check_limits(q_deg, _LIMITS_DEG, "deg", "joint angles")
 
     def home(self, timeout_s: float | None = None) -> JointState:
         return _state(self.driver.home(timeout_s))

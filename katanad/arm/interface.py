@@ -76,6 +76,12 @@ class Arm(Protocol):
     def model(self) -> StoredModel:
         """The stored model as ``open()`` read it, then as the last ``write_model()`` left it."""
 
+    @property
+    def joint_limits_deg(self) -> FloatArray:
+        """Each joint's range in model angles (5, 2): rows joints 1..5, columns (lower, upper),
+        as the arm holds it (a KNI arm's configuration, a CANopen arm's soft limits). Every
+        move is checked against it."""
+
     def open(self) -> None:
         """Connect and boot the arm and read its stored model; enables no drive."""
 

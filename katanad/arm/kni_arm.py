@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from katanad.arm.coding import MODEL_SHIFT_DEG
+from katanad.arm.coding import KNI_SIGN, KNI_ZERO_DEG, limits_of
 from katanad.arm.interface import JointState, StoredModel
 from katanad.arm.kni_store import KniModel, KniStore
 from katanad.drivers.arrays import IntArray
@@ -26,7 +26,7 @@ from katanad.drivers.kni.controller import (
 )
 from katanad.drivers.kni.link import KniLink, Where
 from katanad.drivers.kni.protocol import MotorStatus
-from katanad.kinematics.model import JOINT_LIMITS, FloatArray
+from katanad.kinematics.model import FloatArray
 
 #: KNI has no heartbeat; a motor counts as operational (NMT's 5) while the controller answers.
 _ANSWERING = 5
@@ -35,8 +35,9 @@ _ANSWERING = 5
 @dataclass(frozen=True)
 class JointMapping:
     """Encoder counts <-> model joint angles of one arm: ``q = zero + (enc - offset) / cpd``,
-    with ``cpd`` the signed counts per joint degree and ``zero`` the fixed shift plus the
-    angleOffsets katanad counts from (``katanad.arm.kni_store``)."""
+    with ``cpd`` the signed counts per model degree and ``zero`` the model angle of the
+    angleOffsets katanad counts from (``katanad.arm.kni_store``), by the arm's joint convention
+    (``katanad.arm.coding``: q = sign * KNI angle + zero)."""
 
     encoder_offset: FloatArray  # (5,)
     counts_per_deg: FloatArray  # (5,)
@@ -47,9 +48,14 @@ class JointMapping:
         motors = [config.motors[j] for j in JOINTS]
         return cls(
             np.array([m.encoder_offset for m in motors], dtype=float),
-            np.array([-m.encoders_per_cycle * m.rotation_direction / 360.0 for m in motors]),
-            MODEL_SHIFT_DEG + base_angle_offsets_deg,
+            np.array([-m.encoders_per_cycle * m.rotation_direction / 360.0 for m in motors])
+            * KNI_SIGN,
+            KNI_SIGN * np.asarray(base_angle_offsets_deg, dtype=float) + KNI_ZERO_DEG,
         )
+
+    def limits_deg(self, config: KniConfig) -> FloatArray:
+        """The joint limits (5, 2) in model angles: the configuration's encoder ranges."""
+        return limits_of(self.to_model(encoder_range(config).T).T)
 
     def to_model(self, counts: IntArray | FloatArray) -> FloatArray:
         q: FloatArray = self.zero_deg + (np.asarray(counts, dtype=float) - self.encoder_offset) / (
@@ -107,6 +113,12 @@ class KniArm:
         if self._files is None:
             raise DriverInputError("the arm is not open; open() first")
         return self._files.stored()
+
+    @property
+    def joint_limits_deg(self) -> FloatArray:
+        if self._files is None:
+            raise DriverInputError("the arm is not open; open() first")
+        return self.mapping.limits_deg(self._files.config)
 
     @property
     def mapping(self) -> JointMapping:
@@ -180,7 +192,7 @@ class KniArm:
         acceleration_deg_s2: float | None = None,
     ) -> JointState:
         # Refused in the caller's terms first; the driver checks the counts again.
-        q = check_limits(q_deg, JOINT_LIMITS, "deg", "joint angles")
+        q = check_limits(q_deg, self.joint_limits_deg, "deg", "joint angles")
         targets = self.mapping.to_counts(q)
         sample = self.controller.move_to(targets, velocity_deg_s, timeout_s, acceleration_deg_s2)
         return self._state(sample)

@@ -3,22 +3,27 @@ model file beside it. The controller itself stores no geometry.
 
 The configuration holds what KNI's own kinematics can use: each motor's ``angleOffset`` (the
 joint's zero) and the segment lengths ``segment1..3`` (a2, a3, d5). The model file holds all 23
-parameters, the 10 joint effects (``joint_effects``, zero for a geometric model; a file from
-before them has none), the stamp and calibration id, and the angleOffsets katanad counts joint angles from
+parameters, the 10 joint effects (``joint_effects``, none in a geometric model's file), the
+stamp and calibration id, and the angleOffsets katanad counts joint angles from
 (``base_angle_offsets_deg``: the configuration's as katanad first found them). The two together
 reproduce the model exactly, with nothing counted twice:
 
-- katanad's joint angle of a motor is ``q = shift + base - (enc - encoderOffset) * 360 /
-  (encodersPerCycle * rotationDirection)``, with the fixed per-joint ``shift`` of
-  ``katanad.arm.coding`` and the recorded ``base`` (not the file's current angleOffset), so the
-  same counts are the same angle before and after a write-back;
-- a write puts each joint's zero error into the configuration, ``angleOffset = base + (theta -
-  theta_nominal)``: a KNI user's angle then includes it, and katanad's model (whose theta holds
-  it) does not count it again because katanad's angle does not take it from the file.
+- katanad's joint angle of a motor is ``q = sign * K + zero`` of KNI's angle ``K = base - (enc -
+  encoderOffset) * 360 / (encodersPerCycle * rotationDirection)``, by the arm's joint convention
+  (``katanad.arm.coding``: sign -1 on joints 4 and 5) and from the recorded ``base`` (not the
+  file's current angleOffset), so the same counts are the same angle before and after a
+  write-back;
+- a write puts each joint's zero error into the configuration, ``angleOffset = base + sign *
+  (theta - theta_nominal)``: a KNI user's angle then includes it, and katanad's model (whose
+  theta holds it) does not count it again because katanad's angle does not take it from the
+  file.
 
 A write is all or nothing: both new files are written beside the old ones and synced, the
 configuration is backed up (``NAME.bak``), then the two renames; if the second fails the first
 is undone. Every other byte of the configuration stays as it was.
+
+A model file an earlier katanad wrote under its old joint convention (formats 1 and 2) is
+refused, naming it: its joint zeros are counted from another angle base.
 """
 
 from __future__ import annotations
@@ -35,11 +40,18 @@ from typing import Any
 
 import numpy as np
 
+from katanad.arm.coding import KNI_SIGN
 from katanad.arm.interface import StoredModel
 from katanad.drivers.errors import ModelWriteError
 from katanad.drivers.kni.config_file import KniConfig, parse_config, rewrite_config
 from katanad.errors import InputError
-from katanad.interchange.params import EFFECTS_KEY, parse_effects, parse_parameters
+from katanad.interchange.params import (
+    EFFECTS_KEY,
+    NOT_CONVERTED,
+    OLD_CONVENTION,
+    parse_effects,
+    parse_parameters,
+)
 from katanad.kinematics.model import (
     INDEX,
     N_JOINTS,
@@ -50,10 +62,11 @@ from katanad.kinematics.model import (
     parameters_to_mapping,
 )
 
-#: The model file's format: version 2 carries the joint effects; a geometric model is written
-#: as version 1, as before them, so an older katanad reads it and none drops effects unseen.
-GEOMETRIC_MODEL_FORMAT = "katanad-kni-model/1"
-MODEL_FORMAT = "katanad-kni-model/2"
+#: The model file's format, the joint effects included when the model has any. Versions 1
+#: (geometric) and 2 (with the effects) were written under katanad's old joint convention, their
+#: joint zeros counted from another angle base: they are refused, never read as this one's.
+MODEL_FORMAT = "katanad-kni-model/3"
+OLD_CONVENTION_MODEL_FORMATS = ("katanad-kni-model/1", "katanad-kni-model/2")
 #: The model parameter each configuration segment length is (mm).
 SEGMENT_PARAMETERS = {1: "a2", 2: "a3", 3: "d5"}
 _THETA = np.array([INDEX[f"theta{j}"] for j in range(1, N_JOINTS + 1)])
@@ -116,8 +129,10 @@ class KniModel:
 
 
 def config_angle_offsets(params: FloatArray, base: FloatArray) -> FloatArray:
-    """The configuration's angleOffset per joint that carries the model's zero errors."""
-    offsets: FloatArray = base + (params[_THETA] - NOMINAL[_THETA])
+    """The configuration's angleOffset per joint that carries the model's zero errors: KNI's
+    angle turns the other way from the model's on joints 4 and 5 (``katanad.arm.coding``), so
+    their zero error enters it with the opposite sign."""
+    offsets: FloatArray = base + KNI_SIGN * (params[_THETA] - NOMINAL[_THETA])
     return offsets
 
 
@@ -204,15 +219,18 @@ class KniStore:
             doc = json.loads(self.model_path.read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise InputError(f"{where}: not a readable katanad model file: {exc}") from None
-        if not isinstance(doc, dict) or doc.get("format") not in (
-            GEOMETRIC_MODEL_FORMAT,
-            MODEL_FORMAT,
-        ):
+        version = doc.get("format") if isinstance(doc, dict) else None
+        if version in OLD_CONVENTION_MODEL_FORMATS:
+            # Without the model file the configuration reads as one katanad never wrote: a
+            # nominal model counted from its angleOffsets as they stand, a campaign's start.
             raise InputError(
-                f"{where}: format: expected {GEOMETRIC_MODEL_FORMAT!r} or {MODEL_FORMAT!r}"
+                f"{where}: refused: a {version} model file, {OLD_CONVENTION}; move it aside and "
+                f"recalibrate the arm (without it katanad reads {self.config_path} as a "
+                f"configuration it never wrote: a nominal model, counted from its angleOffsets "
+                f"as they stand); {NOT_CONVERTED}"
             )
-        if doc["format"] == GEOMETRIC_MODEL_FORMAT and EFFECTS_KEY in doc:
-            raise InputError(f"{where}: {EFFECTS_KEY} needs format {MODEL_FORMAT!r}")
+        if not isinstance(doc, dict) or version != MODEL_FORMAT:
+            raise InputError(f"{where}: format: expected {MODEL_FORMAT!r}")
         for key in ("stamp", "calibration_id"):
             if not isinstance(doc.get(key), int):
                 raise InputError(f"{where}: {key}: expected an integer")
@@ -248,7 +266,7 @@ class KniStore:
         old = self._model_of(old_bytes)
         new_bytes = self.rewritten(old_bytes, params, old.base_angle_offsets_deg)
         doc = {
-            "format": MODEL_FORMAT if effects.any() else GEOMETRIC_MODEL_FORMAT,
+            "format": MODEL_FORMAT,
             "parameters": parameters_to_mapping(params),
             "base_angle_offsets_deg": old.base_angle_offsets_deg.tolist(),
             "stamp": int(time.time()) if stamp is None else int(stamp),
@@ -324,7 +342,7 @@ _UNCHANGED = FileWriteOutcome("old", "old")
 
 def _model_values(doc: dict[str, Any], where: str) -> tuple[FloatArray, FloatArray, FloatArray]:
     """The 23 parameters and the 10 joint effects (as a parameter file's are checked: all
-    named, finite; a model file from before the effects has none: zero) and the 5 base
+    named, finite; a geometric model's file has none: zero) and the 5 base
     angleOffsets of a model file: a file edited by hand names what is wrong, and a parameter
     left out is never taken as nominal."""
     params = parse_parameters(doc, where)

@@ -4,27 +4,25 @@ katanad's model angles.
 The ROS ``katana_driver`` publishes, for the same encoder counts, KNI's angle (from the arm's
 configuration, ``angleOffset - (enc - encoderOffset) * 2 pi / (encodersPerCycle *
 rotationDirection)``) minus pi, for every motor but the second, which it publishes unchanged.
-katanad's model angle of the same counts is KNI's angle plus a fixed per-joint shift
-(``katanad.arm.coding``), less the joint zero error already written into the configuration
-(``katanad.arm.kni_store``: katanad counts from the angleOffsets it first found). So a ROS joint
-value and a model angle differ by one constant per joint, which a URDF folds into the joint's
-origin.
+katanad's model angle of the same counts is ``sign * KNI angle + zero`` (the arm's joint convention,
+``katanad.arm.coding``), KNI's angle counted from the angleOffsets katanad first found
+(``katanad.arm.kni_store``), not from the zero errors a write-back put into the configuration.
+So ``model = sign * ros + offset``, one sign and one constant per joint: q1..q3 = ros1..ros3 and
+q4 = -90 - ros4, q5 = -90 - ros5 on a configuration katanad never wrote.
 """
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 
 import katanad
-from katanad.arm.coding import MODEL_SHIFT_DEG
+from katanad.arm.coding import KNI_SIGN, KNI_ZERO_DEG
 from katanad.arm.interface import Arm
-from katanad.arm.kni_arm import KniArm
+from katanad.arm.kni_arm import JointMapping, KniArm
 from katanad.arm.kni_store import KniStore
 from katanad.drivers.kni.config_file import KniConfig, parse_config
-from katanad.drivers.kni.protocol import MAX_SPEED
 from katanad.interchange.urdf import TARGET_LINK, JointConvention, urdf_text
 from katanad.kinematics.model import FloatArray
 from katanad.protocols.katana450 import KNI_CONFIG
@@ -36,20 +34,16 @@ _MINUS_PI = np.array([True, False, True, True, True])
 def ros_joints(config: KniConfig, base_angle_offsets_deg: FloatArray) -> JointConvention:
     """The convention of an arm with configuration ``config``, whose model angles katanad counts
     from ``base_angle_offsets_deg`` (the model file's; the configuration's own when katanad never
-    wrote it)."""
-    motors = [config.motors[j] for j in range(1, 6)]
+    wrote it); the joints' limits are the arm's encoder ranges, as KNI has them."""
     file_offsets = np.array(config.angle_offsets_deg)
-    ranges = np.array([m.angle_range_deg for m in motors])
     minus = np.where(_MINUS_PI, 180.0, 0.0)
-    # model = kni + shift - (file - base); ros = kni - minus  =>  model = ros + minus + shift - ...
-    offset = minus + MODEL_SHIFT_DEG - (file_offsets - base_angle_offsets_deg)
-    ends = np.stack([file_offsets, file_offsets + ranges]) - minus  # KNI's range, as ROS values
-    per_cycle = np.array([m.encoders_per_cycle for m in motors], dtype=float)
+    # model = sign * (kni - (file - base)) + zero; ros = kni - minus
+    #   =>  model = sign * ros + sign * (minus - (file - base)) + zero
+    offset = KNI_SIGN * (minus - (file_offsets - base_angle_offsets_deg)) + KNI_ZERO_DEG
+    limits = JointMapping.of(config, base_angle_offsets_deg).limits_deg(config)
+    ends = (limits - offset[:, None]) / KNI_SIGN[:, None]  # the same range, as ROS values
     return JointConvention(
-        offset,
-        np.radians(ends.min(axis=0)),
-        np.radians(ends.max(axis=0)),
-        MAX_SPEED * 100.0 * 2.0 * math.pi / per_cycle,
+        KNI_SIGN, offset, np.radians(ends.min(axis=1)), np.radians(ends.max(axis=1))
     )
 
 
@@ -76,7 +70,8 @@ def arm_urdf(params: FloatArray, source: str, config: Path | None = None) -> str
     joints = arm_ros_joints(config)
     header = (
         f"The Katana 450 as calibrated: {source}.",
-        f"Written by katanad {katanad.__version__}; kinematic only (no meshes, no inertia).",
+        f"Written by katanad {katanad.__version__}: katana_description's links, frames, meshes "
+        "and inertials (uos/katana_driver), the joint origins from the calibration.",
         "Joint values as the ROS katana_driver publishes them for the configuration "
         + (str(config.resolve()) if config else "of a stock Katana 450")
         + ": load it as robot_description.",

@@ -107,14 +107,14 @@ def lead_in_deg(plan: Plan) -> float:
 
 
 def commandable(
-    plan: Plan, q_deg: FloatArray, slack_deg: FloatArray | float = 0.0
+    plan: Plan, limits_deg: FloatArray, q_deg: FloatArray, slack_deg: FloatArray | float = 0.0
 ) -> NDArray[np.bool_]:
-    """Per pose (rows of ``q_deg``), whether ``move_to_pose`` can command it inside the joint
-    limits: the pose moved by up to ``slack_deg`` either way (joint-effect compensation), and
-    its unidirectional lead-in below that."""
+    """Per pose (rows of ``q_deg``), whether ``move_to_pose`` can command it inside the arm's
+    joint limits ``limits_deg``: the pose moved by up to ``slack_deg`` either way (joint-effect
+    compensation), and its unidirectional lead-in below that."""
     q = np.atleast_2d(q_deg)
-    ok: NDArray[np.bool_] = within_limits(q + slack_deg) & within_limits(
-        q - slack_deg - lead_in_deg(plan)
+    ok: NDArray[np.bool_] = within_limits(q + slack_deg, limits_deg) & within_limits(
+        q - slack_deg - lead_in_deg(plan), limits_deg
     )
     return ok
 

@@ -116,7 +116,7 @@ class IsoTest:
         }
 
 
-def plan_iso_test(plan: Plan, arm_model: ArmModel, model: str) -> IsoTest:
+def plan_iso_test(plan: Plan, limits_deg: FloatArray, arm_model: ArmModel, model: str) -> IsoTest:
     """The test of ``plan`` (its cube, ``verification.iso9283_*``) commanded with ``arm_model``
     (named ``model``) and its joint effects, if it has them: every pose is always approached
     from the one before it, so each pose's motor angles, compliance under the plan's loads and
@@ -127,7 +127,7 @@ def plan_iso_test(plan: Plan, arm_model: ArmModel, model: str) -> IsoTest:
     cube is the plan's largest ISO 9283 cube, shrunk about its centre until one orientation
     reaches all five poses (the 200 mm tool offset makes the corners of the largest cube need
     opposite wrist pitches)."""
-    limits = plan.poses.workspace()
+    limits = plan.poses.workspace(limits_deg)
     plane = plan.verification.iso9283_plane
     try:
         cube = common_orientation_cube(largest_cube(limits), NOMINAL, limits, plane)
@@ -137,7 +137,12 @@ def plan_iso_test(plan: Plan, arm_model: ArmModel, model: str) -> IsoTest:
         raise InputError(f"ISO 9283 on plane {plane}: {exc}") from None
     params = arm_model.params
     solved = inverse_kinematics(
-        poses.positions_mm, pitch, roll, params, margin_deg=limits.joint_margin_deg
+        poses.positions_mm,
+        pitch,
+        roll,
+        params,
+        limits_deg=limits_deg,
+        margin_deg=limits.joint_margin_deg,
     )
     if not solved.ok.all():
         missing = ", ".join(n for n, ok in zip(poses.names, solved.ok, strict=True) if not ok)
@@ -150,7 +155,7 @@ def plan_iso_test(plan: Plan, arm_model: ArmModel, model: str) -> IsoTest:
         effects = JointEffectModel.stored(arm_model.effects, plan_loads(plan))
         q = effects.motor_angles(q, params, arrivals)
     approach = q - plan.motion.final_approach_deg * arrivals
-    outside = ~(commandable(plan, q) & commandable(plan, approach))
+    outside = ~(commandable(plan, limits_deg, q) & commandable(plan, limits_deg, approach))
     if outside.any():  # compensated or led in beyond a limit: the driver would refuse it
         missing = ", ".join(n for n, out in zip(poses.names, outside, strict=True) if out)
         raise FaultError(

@@ -57,23 +57,26 @@ def _silent(_: str) -> None:
     pass
 
 
-def plan_poses(plan: Plan, progress: PlanningProgress = _silent) -> PosePlan:
-    """Generate (or load), choose and order the plan's poses, telling ``progress`` each stage
-    (a 1000-pose plan, or DETMAX over 5000 candidates, takes minutes)."""
+def plan_poses(
+    plan: Plan, limits_deg: FloatArray, progress: PlanningProgress = _silent
+) -> PosePlan:
+    """Generate (or load), choose and order the plan's poses on an arm with joint limits
+    ``limits_deg`` (5, 2), telling ``progress`` each stage (a 1000-pose plan, or DETMAX over
+    5000 candidates, takes minutes)."""
     p = plan.poses
-    limits = p.workspace()
+    limits = p.workspace(limits_deg)
     cube: Cube | None = None
     if p.generator == "list":
-        q = read_joint_angles(Path(str(p.file)))
+        q = read_joint_angles(Path(str(p.file)), limits_deg)
     else:
         progress("finding the largest ISO 9283 cube")
         cube = largest_cube(limits)
         if p.generator == "iso9283-cube":
             progress(f"generating {p.count} poses in the cube")
-            q = cube_poses(p.count, p.seed, limits, cube).q_deg
+            q = cube_poses(limits, p.count, p.seed, cube).q_deg
         else:
             progress(f"generating {p.candidates} candidate poses in the cube")
-            candidates = cube_poses(p.candidates, p.seed, limits, cube).q_deg
+            candidates = cube_poses(limits, p.candidates, p.seed, cube).q_deg
             names = candidate_names(plan)
             kept = analyse(
                 _stacked_jacobian(candidates, names).reshape(-1, len(names)), names, len(candidates)

@@ -30,6 +30,7 @@ import yaml
 
 from katanad import __version__, payloads
 from katanad.arm import Arm, JointState
+from katanad.arm.backends import planned_joint_limits
 from katanad.campaign.approach import Approach
 from katanad.campaign.directory import prepare_directory, segment_path
 from katanad.campaign.hardware import Hardware, connect, move_to_pose, settle
@@ -175,7 +176,9 @@ class Campaign:
 
     def _calibration(self) -> Work:
         """The campaign's work: measure every pose, then calibrate, write back, verify."""
-        poses = plan_poses(self.plan, Throttled(self._planning))
+        poses = plan_poses(
+            self.plan, planned_joint_limits(self.plan.bus), Throttled(self._planning)
+        )
         split = holdout_split(self.plan, len(poses.q_deg))
         done = {r.pose_index for r in self._earlier.pose_records()}
         check_resumed_poses(self.directory, self._earlier.pose_records(), poses.q_deg)
@@ -373,7 +376,7 @@ class Campaign:
         if self.plan.verification.enabled:
             self._progress("verifying", outcome.poses_measured, outcome.poses_planned)
             v = self.plan.verification
-            targets = verification_targets(v.count, v.seed, self.plan)
+            targets = verification_targets(v.count, v.seed, self.plan, hw.arm.joint_limits_deg)
             models = {"new": model, "old": before}
             outcome.verification = verify(hw, targets, models, self.plan, rec, self.stop)
             self._event(rec, "verified", outcome.verification.summary())
@@ -392,7 +395,7 @@ class Campaign:
     ) -> None:
         """The ISO 9283 test commanded with ``arm_model``, resumed where an earlier run left
         it."""
-        test = plan_iso_test(self.plan, arm_model, model)
+        test = plan_iso_test(self.plan, hw.arm.joint_limits_deg, arm_model, model)
         rec.flush()
         done = len(attained_records(self._recorded(ISO_TOPIC), model))
         total = len(test.steps)

@@ -103,10 +103,11 @@ def measure_pose(hw: Hardware, sampling: SamplingPlan, stop: threading.Event | N
     )
 
 
-def verification_targets(count: int, seed: int, plan: Plan) -> Targets:
-    """Fresh targets in the plan's cube, independent of the measurement poses (own seed)."""
-    limits = plan.poses.workspace()
-    poses = cube_poses(count, seed, limits, largest_cube(limits))
+def verification_targets(count: int, seed: int, plan: Plan, limits_deg: FloatArray) -> Targets:
+    """Fresh targets in the plan's cube on an arm with joint limits ``limits_deg``, independent
+    of the measurement poses (own seed)."""
+    limits = plan.poses.workspace(limits_deg)
+    poses = cube_poses(limits, count, seed, largest_cube(limits))
     return Targets(poses.targets_mm, poses.q_deg[:, 1:4].sum(axis=1), poses.q_deg[:, 4])
 
 
@@ -126,12 +127,14 @@ def verify(
     direction each joint arrives from, pre-compensated.
     """
     margin = plan.poses.joint_margin_deg
+    limits = hw.arm.joint_limits_deg
     solved = {
         name: inverse_kinematics(
             targets.position_mm,
             targets.pitch_deg,
             targets.roll_deg,
             model.params,
+            limits_deg=limits,
             margin_deg=margin,
         )
         for name, model in models.items()
@@ -150,7 +153,7 @@ def verify(
     # Reachable with every model, and commandable once compensated (either way a joint may
     # arrive) and led in: a target the driver would refuse half-way is never started.
     reachable = np.logical_and.reduce(
-        [r.ok & commandable(plan, r.q, slack(name, r.q)) for name, r in solved.items()]
+        [r.ok & commandable(plan, limits, r.q, slack(name, r.q)) for name, r in solved.items()]
     )
     if not reachable.any():
         raise FaultError("verification: no target is reachable with every model")

@@ -6,16 +6,19 @@ import argparse
 import json
 from pathlib import Path
 
+from katanad.arm.coding import STOCK_LIMITS_DEG
 from katanad.calibration.influence import influence
 from katanad.interchange.csv import read_joint_angles
 from katanad.kinematics.model import PARAMETER_NAMES
-from katanad.poses.iso9283 import cube_poses
+from katanad.poses.iso9283 import WorkspaceLimits, cube_poses
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("influence", help="parameter influence on the tool position (paper Fig. 3)")
     p.add_argument(
-        "--poses", type=Path, help="CSV with q1..q5 (default: the 118 ISO 9283 cube poses)"
+        "--poses",
+        type=Path,
+        help="CSV with q1..q5, inside a stock arm's ranges (default: the 118 ISO 9283 cube poses)",
     )
     p.add_argument(
         "--json", action="store_true", help="print {poses, influence: {name: {mean, max}}}"
@@ -25,7 +28,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    q = read_joint_angles(args.poses) if args.poses else cube_poses().q_deg
+    if args.poses:
+        q = read_joint_angles(args.poses, STOCK_LIMITS_DEG)
+    else:
+        q = cube_poses(WorkspaceLimits.of(STOCK_LIMITS_DEG)).q_deg
     result = influence(q)
     if args.json:
         print(json.dumps({"poses": int(q.shape[0]), "influence": result.summary()}, indent=1))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from katanad.arm.backends import planned_joint_limits
 from katanad.calibration.problem import Measurements
 from katanad.campaign.poses import describe, plan_poses
 from katanad.interchange.csv import write_measurements
@@ -21,7 +22,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    poses = plan_poses(load_plan(args.plan), Throttled(stderr_line("katanad poses")))
+    plan = load_plan(args.plan)
+    poses = plan_poses(
+        plan, planned_joint_limits(plan.bus), Throttled(stderr_line("katanad poses"))
+    )
     print(describe(poses))
     if args.csv is not None:
         q = poses.q_deg

@@ -18,6 +18,7 @@ from katanad.arm.coding import (
     SOFT_LIMITS_COUNTS,
     counts_to_model,
     link_records,
+    model_directions,
     model_to_counts_exact,
 )
 from katanad.drivers.arrays import IntArray
@@ -50,8 +51,8 @@ def model_pose_source(
 class TruthPhysics:
     """The emulated arm that ``truth`` describes (nominal by default), as the emulator asks.
 
-    It leaves the factory with the nominal model in its 0x2100 records and the Table 1 joint
-    limits as its software limits; its real geometry is the truth's, and so are its serial, its
+    It leaves the factory with the nominal model in its 0x2100 records and the stock arm's
+    encoder ranges as its software limits; its real geometry is the truth's, and so are its serial, its
     power-on stance, its backlash and its gravity deflection.
     """
 
@@ -75,7 +76,7 @@ class TruthPhysics:
 
     def joint_angles(self, counts: FloatArray, directions: FloatArray) -> FloatArray:
         """The joints' real angles (model degrees) with the motors at ``counts``, last travelling
-        in ``directions``: the motor's angle, less half the play against the last travel, plus
+        in ``directions`` (the sign in counts): the motor's angle, less half the play against the last travel, plus
         compliance times the gravity torque the links and the tool mass put on the joint.
 
         The torque is evaluated at the motor angles (``katanad.kinematics.gravity``): the
@@ -85,7 +86,7 @@ class TruthPhysics:
         truth = self.truth
         q = motor
         if truth.backlash:
-            q = q - 0.5 * truth.backlash_deg * directions
+            q = q - 0.5 * truth.backlash_deg * model_directions(directions)
         if truth.deflection:
             torque_nm = gravity_torques(motor[None, :], truth.params, truth.gravity_loads)[0]
             q = q + truth.compliance_deg_per_nm * torque_nm

@@ -14,9 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
+from katanad.arm.coding import STOCK_LIMITS_DEG
 from katanad.calibration.problem import Measurements
 from katanad.errors import InputError, clip
-from katanad.kinematics.model import JOINT_LIMITS, FloatArray
+from katanad.kinematics.model import FloatArray
 
 JOINT_COLUMNS = ("q1", "q2", "q3", "q4", "q5")
 POSITION_COLUMNS = ("x", "y", "z")
@@ -129,12 +130,12 @@ def _numbers(table: _Columns, columns: tuple[str, ...]) -> FloatArray:
     return np.stack([_column_numbers(table, name) for name in columns], axis=1)
 
 
-def _joints(table: _Columns) -> FloatArray:
+def _joints(table: _Columns, limits_deg: FloatArray) -> FloatArray:
     q = _numbers(table, JOINT_COLUMNS)
-    outside = (q < JOINT_LIMITS[:, 0]) | (q > JOINT_LIMITS[:, 1])
+    outside = (q < limits_deg[:, 0]) | (q > limits_deg[:, 1])
     if outside.any():
         r, j = np.argwhere(outside)[0]
-        lo, hi = JOINT_LIMITS[j]
+        lo, hi = limits_deg[j]
         raise InputError(
             f"{table.path}: row {table.row_numbers[r]}, column {JOINT_COLUMNS[j]}: "
             f"{q[r, j]:g} deg is outside the joint limits [{lo:g}, {hi:g}]"
@@ -142,13 +143,15 @@ def _joints(table: _Columns) -> FloatArray:
     return q
 
 
-def read_joint_angles(path: Path) -> FloatArray:
-    """Only the ``q1..q5`` columns of a pose CSV (other columns are ignored)."""
-    return _joints(_load(path, JOINT_COLUMNS))
+def read_joint_angles(path: Path, limits_deg: FloatArray) -> FloatArray:
+    """Only the ``q1..q5`` columns of a pose CSV (other columns are ignored), each inside the
+    joint limits ``limits_deg`` (5, 2) of the arm the poses are for."""
+    return _joints(_load(path, JOINT_COLUMNS), np.asarray(limits_deg, dtype=float))
 
 
 def read_measurements(path: Path) -> MeasurementTable:
-    """Parse and validate a measurement CSV."""
+    """Parse and validate a measurement CSV (its joint angles inside a stock arm's ranges: the
+    file does not say which arm measured it)."""
     table = _load(path, JOINT_COLUMNS + POSITION_COLUMNS)
     orientation = [c for c in ORIENTATION_COLUMNS if c in table.names]
     if orientation and len(orientation) != 3:
@@ -156,7 +159,7 @@ def read_measurements(path: Path) -> MeasurementTable:
             f"{path}: row 1 (header): orientation needs all of phi, theta, psi, "
             f"got {', '.join(orientation)}"
         )
-    q = _joints(table)
+    q = _joints(table, STOCK_LIMITS_DEG)
     position = _numbers(table, POSITION_COLUMNS)
     angles = _numbers(table, ORIENTATION_COLUMNS) if orientation else None
     ids = [

@@ -1,6 +1,6 @@
 """Parameter-set YAML files: what ``calibrate --out`` writes and ``config/`` and write-back load.
 
-    format: katanad-parameters/2
+    format: katanad-parameters/3
     source: {method: lm, ...}          # free-form provenance, optional
     parameters: {alpha0: 0.0, a0: 0.0, ..., d6: 200.0}   # degrees and mm, all 23
     joint_effects:                      # optional: the joints beyond geometry, all 10
@@ -8,12 +8,15 @@
       ...
       backlash5: 0.03                   # deg of full play, joints 1..5
 
-A model without joint effects is written as ``katanad-parameters/1`` (the same file less the
-section, as every katanad before the section wrote it), so a geometric calibration's file reads
-anywhere it always did; both versions are read. A file written for the arm must name all 23
-parameters (and, with the section, all 10 effects), so a missing line never silently means
-nominal; ``complete=False`` accepts a partial set over nominal (emulator truth files). What goes
-into an arm passes ``check_writable`` first.
+Every model is written as version 3, the section only when it has joint effects (a file
+without one is a geometric model). Version 3 is the first whose joint angles are the arm's own
+(Neuronics' modified-DH angles, ``katanad.arm.coding``): versions 1 (geometric) and 2 (with the
+section) were written while katanad counted them as KNI's angle plus a per-joint shift, so their
+joint zeros theta1..theta5 are counted from another angle base, and they are refused, never read
+as if they were this one's. A file with no ``format`` (written by hand) is read as this version.
+A file written for the arm must name all 23 parameters (and, with the section, all 10 effects),
+so a missing line never silently means nominal; ``complete=False`` accepts a partial set over
+nominal (emulator truth files). What goes into an arm passes ``check_writable`` first.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ import numpy as np
 import yaml
 
 from katanad.drivers.katana.encoding import REAL32_MAX
-from katanad.errors import InputError
+from katanad.errors import InputError, clip
 from katanad.interchange.yaml_input import read_yaml
 from katanad.kinematics.model import (
     EFFECT_NAMES,
@@ -46,17 +49,30 @@ from katanad.kinematics.model import (
     parameters_to_mapping,
 )
 
-GEOMETRIC_FORMAT = "katanad-parameters/1"
-FORMAT = "katanad-parameters/2"
+FORMAT = "katanad-parameters/3"
+#: The versions katanad wrote before the arm's own joint convention (1 geometric, 2 with the
+#: joint effects): their joint zeros are counted from KNI's angle plus a per-joint shift.
+OLD_CONVENTION_FORMATS = ("katanad-parameters/1", "katanad-parameters/2")
 EFFECTS_KEY = "joint_effects"
+#: Why a model stored under katanad's old joint convention is refused, wherever it is stored.
+OLD_CONVENTION = (
+    "written under katanad's old joint convention, before it took the arm's own (Neuronics' "
+    "modified-DH angles): its joint zeros theta1..theta5 are counted from another angle base, "
+    "and read as this katanad's they would put every joint off"
+)
+#: And why it is not converted instead.
+NOT_CONVERTED = (
+    "a model the old katanad stored for this arm cannot be converted exactly to the arm's "
+    "convention, so this katanad does not convert it"
+)
 
 
 def parameters_document(
     params: FloatArray, source: dict[str, Any] | None = None, effects: FloatArray | None = None
 ) -> dict[str, Any]:
-    """The file's document: version 1 for a geometric model, 2 with its joint effects."""
+    """The file's document, with the joint effects' section if the model has any."""
     with_effects = effects is not None and bool(np.any(effects))
-    doc: dict[str, Any] = {"format": FORMAT if with_effects else GEOMETRIC_FORMAT}
+    doc: dict[str, Any] = {"format": FORMAT}
     if source:
         doc["source"] = source
     doc["parameters"] = {k: round(v, 9) for k, v in parameters_to_mapping(params).items()}
@@ -92,18 +108,26 @@ def parse_parameters(doc: object, where: str, complete: bool = True) -> FloatArr
 
 def parse_model(doc: object, where: str) -> tuple[FloatArray, FloatArray]:
     """The 23 parameters and the 10 joint effects (zero without the section) of a whole model's
-    document, every name required; the format, when given, must be one this reads."""
+    document, every name required; the format, when given, must be this one."""
     params = parse_parameters(doc, where)
     assert isinstance(doc, dict)
-    version = doc.get("format")
-    if version is not None and version not in (GEOMETRIC_FORMAT, FORMAT):
-        raise InputError(
-            f"{where}: format: {version!r} is not one this katanad reads "
-            f"({GEOMETRIC_FORMAT}, {FORMAT})"
-        )
-    if version == GEOMETRIC_FORMAT and EFFECTS_KEY in doc:
-        raise InputError(f"{where}: {EFFECTS_KEY} needs format {FORMAT}, the file says {version}")
+    check_format(doc, where)
     return params, parse_effects(doc, where)
+
+
+def check_format(doc: dict[Any, Any], where: str) -> None:
+    """Refuse a document whose ``format`` is not this version (none given: written by hand, read
+    as this one), naming it; one from before the arm's joint convention says why."""
+    version = doc.get("format")
+    if version in OLD_CONVENTION_FORMATS:
+        raise InputError(
+            f"{where}: refused: a {version} file, {OLD_CONVENTION}; recalibrate the arm "
+            f"(a campaign writes {FORMAT}); {NOT_CONVERTED}"
+        )
+    if version is not None and version != FORMAT:
+        raise InputError(
+            f"{where}: format: {clip(repr(version))} is not one this katanad reads ({FORMAT})"
+        )
 
 
 def parse_effects(doc: dict[str, Any], where: str) -> FloatArray:
@@ -146,7 +170,11 @@ def _numbers(
 
 
 def read_parameters(path: Path, complete: bool = True) -> FloatArray:
-    return parse_parameters(read_yaml(path), str(path), complete)
+    doc = read_yaml(path)
+    params = parse_parameters(doc, str(path), complete)
+    assert isinstance(doc, dict)  # parse_parameters refuses anything else
+    check_format(doc, str(path))
+    return params
 
 
 def read_model_file(path: Path) -> tuple[FloatArray, FloatArray]:

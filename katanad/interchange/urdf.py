@@ -1,18 +1,26 @@
-"""The calibrated arm as a URDF: a drop-in for ``katana_description``'s Katana 450 chain.
+"""The calibrated arm as a URDF: a drop-in for ``katana_description``'s Katana 450 6M90A.
 
-Frames: the root ``katana_base_link``, the model's base frame ``BASE_HEIGHT_MM`` above it along z
-(where ``katana_description`` puts the pan joint), then one revolute joint per motor, axis z, named
-as ``katana_description`` names them, and a fixed ``katana_calibration_target`` at the tool point
-the calibration measured. Joint i's origin is the model's constant link transform ``K_i``
-(Rx(alpha) [Ry(beta)] Tx(a) Rz(theta) Tz(d) of the link before it, all 23 parameters in full)
-followed by ``Rz(offset_i)``, the constant between a ROS joint value and the model angle
-(``katanad.arm.ros_joints``): so the URDF, driven by a ROS node's ``/joint_states``, puts each link
-where the calibrated model does. Metres and radians; ``rpy`` as URDF defines it (fixed axes x, y,
-z: R = Rz(yaw) Ry(pitch) Rx(roll)). Kinematic only: no meshes, no inertia.
+The same links, joints, frames, meshes, inertials and joint values as katana_description
+(``katanad.kinematics.katana_description``): driven by a ROS node's ``/joint_states`` it shows the
+arm as RViz and MoveIt show it today, and at nominal parameters every link frame is
+katana_description's. A calibrated export keeps those frames on their links and puts the 23
+parameters into the joint origins, so each link, and the fixed ``katana_calibration_target`` at
+the tool point the calibration measured, stands where katanad's model puts it.
+
+How: link i of katana_description and the model's frame i (``katanad.kinematics.forward``: after
+joint i's transform and rotation) are both fixed to the same body, so at nominal they differ by a
+constant transform ``C_i`` (found once, from the published chain at one joint value). Joint i's
+origin in the export is ``C_{i-1}^-1 K_i Rz(offset_i) C_i``: the model's constant link transform
+``K_i`` (all 23 parameters in full) with the constant between a ROS joint value and the model
+angle (``model = sign * value + offset``, ``katanad.arm.ros_joints``) folded in. ``C_i`` turns
+``Rz(sign * v)`` into ``Rz(v)`` about the link's own z, so the joint keeps katana_description's
+axis. Metres and radians; ``rpy`` as URDF defines it (fixed axes: R = Rz(yaw) Ry(pitch) Rx(roll)).
 """
 
 from __future__ import annotations
 
+import functools
+import warnings
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -20,23 +28,29 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from katanad.kinematics import katana_description as kd
 from katanad.kinematics.forward import link_transforms
-from katanad.kinematics.model import N_JOINTS, FloatArray
+from katanad.kinematics.model import N_JOINTS, NOMINAL, FloatArray
 
-#: The model's base frame above ``katana_base_link`` (mm), as katana_description places joint 1.
-BASE_HEIGHT_MM = 201.5
-ROOT_LINK = "katana_base_link"
+ROOT_LINK = kd.BASE.name
 TARGET_LINK = "katana_calibration_target"
-JOINT_NAMES = (
-    "katana_motor1_pan_joint",
-    "katana_motor2_lift_joint",
-    "katana_motor3_lift_joint",
-    "katana_motor4_lift_joint",
-    "katana_motor5_wrist_roll_joint",
-)
-LINK_NAMES = tuple(name.replace("_joint", "_link") for name in JOINT_NAMES)
-#: What a URDF joint's limit says about effort; the file is kinematic, so a nominal figure.
-_EFFORT = 1.0
+JOINT_NAMES = tuple(joint.name for joint in kd.ARM_JOINTS)
+LINK_NAMES = tuple(link.name for link in kd.ARM_LINKS)
+
+
+@dataclass(frozen=True)
+class JointConvention:
+    """Per joint 1-5: ``model_deg = sign * degrees(value) + offset_deg`` for a URDF joint value
+    (rad), and the joint's limits (rad)."""
+
+    sign: FloatArray  # (5,) +1 or -1
+    offset_deg: FloatArray  # (5,)
+    lower_rad: FloatArray  # (5,)
+    upper_rad: FloatArray  # (5,)
+
+    def to_model(self, value_rad: FloatArray) -> FloatArray:
+        q: FloatArray = self.sign * np.degrees(np.asarray(value_rad, dtype=float)) + self.offset_deg
+        return q
 
 
 def _rz(angle_rad: float) -> FloatArray:
@@ -46,76 +60,125 @@ def _rz(angle_rad: float) -> FloatArray:
     return out
 
 
+def origin_matrix(origin: kd.Origin) -> FloatArray:
+    """The 4x4 transform (mm) of a URDF origin."""
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_euler("xyz", origin.rpy).as_matrix()
+    out[:3, 3] = origin.xyz_mm
+    return out
+
+
+def _constant_links(params: FloatArray) -> list[FloatArray]:
+    """The model's constant link transforms K_1..K_6 (4x4, mm) of ``params``."""
+    rows = link_transforms(np.asarray(params, dtype=float)).rows
+    return [np.vstack([np.array(row).reshape(3, 4), [0.0, 0.0, 0.0, 1.0]]) for row in rows]
+
+
+@functools.cache
+def _description_offsets() -> tuple[FloatArray, ...]:
+    """C_0..C_5: katana_description's link frame i in the model's frame i, at nominal (C_0:
+    its root in the model's base frame)."""
+    lift = origin_matrix(kd.Origin((0.0, 0.0, kd.BASE_HEIGHT_MM)))
+    constant = _constant_links(NOMINAL)
+    model, described = lift, np.eye(4)  # both at joint values 0 (model angles ROS_OFFSET_DEG)
+    offsets = [np.linalg.inv(model) @ described]
+    for i, joint in enumerate(kd.ARM_JOINTS):
+        model = model @ constant[i] @ _rz(np.radians(kd.ROS_OFFSET_DEG[i]))
+        described = described @ origin_matrix(joint.origin)
+        offsets.append(np.linalg.inv(model) @ described)
+    return tuple(offsets)
+
+
 def _number(value: float) -> str:
     return repr(float(value)) if value != 0 else "0"  # never "-0.0"
 
 
-def _origin(parent: ET.Element, transform: FloatArray) -> None:
-    xyz = transform[:3, 3] / 1000.0
-    rpy = Rotation.from_matrix(transform[:3, :3]).as_euler("xyz")
+def _origin(parent: ET.Element, transform: FloatArray, scale: float = 1000.0) -> None:
+    xyz = transform[:3, 3] / scale
+    with warnings.catch_warnings():
+        # At a pitch of +-90 deg (katana_description's tool frame) roll and yaw share one axis;
+        # scipy then sets yaw to 0 and warns, and the angles still give exactly this rotation.
+        warnings.simplefilter("ignore", UserWarning)
+        rpy = Rotation.from_matrix(transform[:3, :3]).as_euler("xyz")
     ET.SubElement(
-        parent,
-        "origin",
-        xyz=" ".join(map(_number, xyz)),
-        rpy=" ".join(map(_number, rpy)),
+        parent, "origin", xyz=" ".join(map(_number, xyz)), rpy=" ".join(map(_number, rpy))
     )
 
 
-@dataclass(frozen=True)
-class JointConvention:
-    """Per joint 1-5: ``model_deg = degrees(value) + offset_deg`` for a URDF joint value (rad);
-    the joint's limits (rad) and velocity limit (rad/s)."""
+def _link(robot: ET.Element, link: kd.Link) -> None:
+    element = ET.SubElement(robot, "link", name=link.name)
+    for kind, uri in (("visual", link.visual_uri), ("collision", link.collision_uri)):
+        part = ET.SubElement(element, kind)
+        _origin(part, origin_matrix(link.visual))
+        ET.SubElement(ET.SubElement(part, "geometry"), "mesh", filename=uri)
+    inertial = ET.SubElement(element, "inertial")
+    ET.SubElement(inertial, "mass", value=_number(link.inertial.mass_kg))
+    ET.SubElement(inertial, "origin", xyz=" ".join(map(_number, link.inertial.com_m)), rpy="0 0 0")
+    names = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
+    ET.SubElement(
+        inertial,
+        "inertia",
+        {n: _number(v) for n, v in zip(names, link.inertial.inertia, strict=True)},
+    )
 
-    offset_deg: FloatArray  # (5,)
-    lower_rad: FloatArray  # (5,)
-    upper_rad: FloatArray  # (5,)
-    velocity_rad_s: FloatArray  # (5,)
 
-    def to_model(self, value_rad: FloatArray) -> FloatArray:
-        q: FloatArray = np.degrees(np.asarray(value_rad, dtype=float)) + self.offset_deg
-        return q
+def _joint(
+    robot: ET.Element,
+    joint: kd.Joint,
+    origin: FloatArray,
+    limits: tuple[float, float] | None = None,
+) -> None:
+    element = ET.SubElement(
+        robot, "joint", name=joint.name, type="revolute" if joint.revolute else "fixed"
+    )
+    ET.SubElement(element, "parent", link=joint.parent)
+    ET.SubElement(element, "child", link=joint.child)
+    _origin(element, origin)
+    if joint.revolute:
+        lower, upper = limits if limits is not None else (joint.lower, joint.upper)
+        ET.SubElement(element, "axis", xyz="0 0 1")
+        ET.SubElement(
+            element,
+            "limit",
+            effort=_number(joint.effort),
+            lower=_number(lower),
+            upper=_number(upper),
+            velocity=_number(joint.velocity),
+        )
 
 
 def urdf_text(
     params: FloatArray,
     joints: JointConvention,
     header: Sequence[str] = (),
-    robot_name: str = "katana",
+    robot_name: str = "katana_450_6m90a",
 ) -> str:
-    """The URDF of the arm with the 23 ``params`` and joint values in the convention ``joints``;
-    ``header`` lines go into the comment at the top."""
-    rows = link_transforms(np.asarray(params, dtype=float)).rows
-    constant = [np.vstack([np.array(row).reshape(3, 4), [0.0, 0.0, 0.0, 1.0]]) for row in rows]
-    lift = np.eye(4)
-    lift[2, 3] = BASE_HEIGHT_MM
+    """The URDF of the arm with the 23 ``params`` and joint values in the convention ``joints``
+    (its limits the arm's ranges); ``header`` lines go into the comment at the top."""
+    constant = _constant_links(params)
+    offsets = _description_offsets()
     robot = ET.Element("robot", name=robot_name)
-    ET.SubElement(robot, "link", name=ROOT_LINK)
-    parent = ROOT_LINK
-    for i in range(N_JOINTS):
-        # K_i Rz(q_i) = K_i Rz(offset_i) Rz(value_i): the offset belongs to the origin.
-        origin = constant[i] @ _rz(np.radians(joints.offset_deg[i]))
-        if i == 0:
-            origin = lift @ origin
-        ET.SubElement(robot, "link", name=LINK_NAMES[i])
-        joint = ET.SubElement(robot, "joint", name=JOINT_NAMES[i], type="revolute")
-        ET.SubElement(joint, "parent", link=parent)
-        ET.SubElement(joint, "child", link=LINK_NAMES[i])
-        _origin(joint, origin)
-        ET.SubElement(joint, "axis", xyz="0 0 1")
-        ET.SubElement(
-            joint,
-            "limit",
-            lower=_number(joints.lower_rad[i]),
-            upper=_number(joints.upper_rad[i]),
-            velocity=_number(joints.velocity_rad_s[i]),
-            effort=_number(_EFFORT),
+    _link(robot, kd.BASE)
+    for i, (joint, link) in enumerate(zip(kd.ARM_JOINTS, kd.ARM_LINKS, strict=True)):
+        # The model's K_i Rz(sign v + offset), seen from the description's frames.
+        origin = (
+            np.linalg.inv(offsets[i])
+            @ constant[i]
+            @ _rz(np.radians(joints.offset_deg[i]))
+            @ offsets[i + 1]
         )
-        parent = LINK_NAMES[i]
+        _link(robot, link)
+        _joint(robot, joint, origin, (float(joints.lower_rad[i]), float(joints.upper_rad[i])))
+    _link(robot, kd.GRIPPER)
+    _joint(robot, kd.GRIPPER_JOINT, origin_matrix(kd.GRIPPER_JOINT.origin))
+    for finger_joint, finger in kd.FINGERS:
+        _link(robot, finger)
+        _joint(robot, finger_joint, origin_matrix(finger_joint.origin))
+    ET.SubElement(robot, "link", name=kd.TOOL_FRAME)
+    _joint(robot, kd.TOOL_FRAME_JOINT, origin_matrix(kd.TOOL_FRAME_JOINT.origin))
     ET.SubElement(robot, "link", name=TARGET_LINK)
-    fixed = ET.SubElement(robot, "joint", name=f"{TARGET_LINK}_joint", type="fixed")
-    ET.SubElement(fixed, "parent", link=parent)
-    ET.SubElement(fixed, "child", link=TARGET_LINK)
-    _origin(fixed, constant[N_JOINTS])
+    target = kd.Joint(f"{TARGET_LINK}_joint", kd.WRIST, TARGET_LINK, kd.Origin(), revolute=False)
+    _joint(robot, target, np.linalg.inv(offsets[N_JOINTS]) @ constant[N_JOINTS])
     ET.indent(robot)
     # An XML comment may not hold "--".
     comment = "\n".join(f"  {line}".replace("--", "- -") for line in header)

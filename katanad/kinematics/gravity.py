@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from katanad.kinematics import katana_description as kd
 from katanad.kinematics.forward import link_frames
 from katanad.kinematics.model import N_JOINTS, FloatArray
 
@@ -130,23 +131,29 @@ def tool_load(
     return PointMass(mass_kg, N_FRAMES, _vector3(offset_mm, "a tool offset"), "tool")
 
 
-# The Katana 450 6M90A's links as katana_description publishes them (uos/katana_driver,
-# katana_description/urdf/katana_450_6m90a.urdf.xacro, "all inertial values calculated from the
-# meshes using MeshLab"): masses in kg and centres of mass in m in that file's link frames, mapped
-# into katanad's link frames below (see KATANA_450_LINKS).
-_KD_LINK2 = (0.80174941875, (0.092420, 0.005283, 0.000172))
-_KD_LINK3 = (0.79241664375, (0.058036, 0.008963, -0.000187))
-_KD_LINK4 = (0.69149323125, (0.050401, 0.005807, 0.000000))
-_KD_LINK5 = (0.25622555625, (-0.003140899, 0.000013920, 0.001680144))
-# katana_gripper_link: fixed 0.0323 m along link 5's x; its centre -0.014379 m from that.
-_KD_GRIPPER = (0.0552136183596, (0.0323 - 0.014379, 0.0, 0.000006))
-# The two fingers: joints 0.034 m along the gripper link's x, each centre (0.034 - 0.032216,
-# 0.025167, -0.001603) m in its own frame, the left finger's frame turned by pi about x; at
-# their zero angle.
-_KD_FINGER_MASS = 0.0251722230462
-_KD_FINGER_X = 0.0323 + 0.034 + (0.034 - 0.032216)
-_KD_FINGER_R = (_KD_FINGER_MASS, (_KD_FINGER_X, 0.025167, -0.001603))
-_KD_FINGER_L = (_KD_FINGER_MASS, (_KD_FINGER_X, -0.025167, 0.001603))
+# The Katana 450 6M90A's links as katana_description publishes them
+# (``katanad.kinematics.katana_description``): masses in kg and centres of mass in m in that
+# file's link frames, mapped into katanad's link frames below (see KATANA_450_LINKS).
+def _published(name: str) -> tuple[float, tuple[float, float, float]]:
+    inertial = kd.published(name)
+    return inertial.mass_kg, inertial.com_m
+
+
+_KD_LINK2 = _published("katana_motor2_lift_link")
+_KD_LINK3 = _published("katana_motor3_lift_link")
+_KD_LINK4 = _published("katana_motor4_lift_link")
+_KD_LINK5 = _published("katana_motor5_wrist_roll_link")
+# katana_gripper_link: fixed 32.3 mm along link 5's x; its centre -14.379 mm from that.
+_GRIPPER_X_M = kd.GRIPPER_JOINT.origin.xyz_mm[0] / 1000.0
+_gripper_mass, (_gx, _gy, _gz) = _published(kd.GRIPPER.name)
+_KD_GRIPPER = (_gripper_mass, (_GRIPPER_X_M + _gx, _gy, _gz))
+# The two fingers: joints 34 mm along the gripper link's x, each centre in its own frame, the
+# left finger's frame turned by pi about x (y and z negated); at their zero angle.
+_finger_joint, _finger = kd.FINGERS[0]
+_KD_FINGER_MASS, (_fx, _fy, _fz) = _finger.inertial.mass_kg, _finger.inertial.com_m
+_KD_FINGER_X = _GRIPPER_X_M + _finger_joint.origin.xyz_mm[0] / 1000.0 + _fx
+_KD_FINGER_R = (_KD_FINGER_MASS, (_KD_FINGER_X, _fy, _fz))
+_KD_FINGER_L = (_KD_FINGER_MASS, (_KD_FINGER_X, -_fy, -_fz))
 
 
 def _frozen(rows: list[list[float]]) -> FloatArray:

@@ -15,6 +15,7 @@ arrays, ``math``'s for floats.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -24,8 +25,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from katanad.kinematics.chain import JointFrame, pose_one
-from katanad.kinematics.forward import DEG, Real, linearise, link_transforms, wrap_degrees
-from katanad.kinematics.model import INDEX, JOINT_LIMITS, NOMINAL, FloatArray
+from katanad.kinematics.forward import DEG, Real, linearise, link_transforms
+from katanad.kinematics.model import INDEX, NOMINAL, FloatArray
 
 _L2 = float(NOMINAL[INDEX["a2"]])
 _L3 = float(NOMINAL[INDEX["a3"]])
@@ -35,10 +36,6 @@ _SEED_REACH = 1.01
 _SEED_SLACK_MM = 1.0
 _STRETCHED = 1.0 - 1e-6
 _JOINT_COLUMNS = [INDEX["theta1"], INDEX["theta2"], INDEX["theta3"], INDEX["theta4"]]
-_LOWER = tuple(float(v) for v in JOINT_LIMITS[:, 0])
-_UPPER = tuple(float(v) for v in JOINT_LIMITS[:, 1])
-_MIDDLE = tuple((lo + hi) / 2 for lo, hi in zip(_LOWER, _UPPER, strict=True))
-_HALF_RANGE = tuple((hi - lo) / 2 for lo, hi in zip(_LOWER, _UPPER, strict=True))
 #: A reduced Jacobian this close to singular (|det| relative to the product of its column
 #: lengths) is left to the pseudo-inverse, as the vectorised path does for every target.
 _SINGULAR = 1e-12
@@ -46,6 +43,42 @@ _SINGULAR = 1e-12
 Vector = tuple[Real, Real, Real]
 Joints = tuple[Real, Real, Real, Real, Real]
 Condition = bool | NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class _Ranges:
+    """The joint limits as the IK steps use them, in Python floats (the scalar path's speed)."""
+
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    middle: tuple[float, ...]
+    half: tuple[float, ...]
+
+    def into_range(self, joint: int, angle: Real) -> Real:
+        """The turn of ``angle`` (deg) that lies in [lower, lower + 360) of ``joint`` (0-4):
+        inside its range if any turn is (a Katana joint's range spans less than a turn)."""
+        lower = self.lower[joint]
+        return lower + (angle - lower) % 360.0
+
+
+@functools.lru_cache(maxsize=16)
+def _ranges_of(key: bytes) -> _Ranges:
+    limits = np.frombuffer(key).reshape(5, 2)
+    lower = tuple(float(v) for v in limits[:, 0])
+    upper = tuple(float(v) for v in limits[:, 1])
+    return _Ranges(
+        lower,
+        upper,
+        tuple((lo + hi) / 2 for lo, hi in zip(lower, upper, strict=True)),
+        tuple((hi - lo) / 2 for lo, hi in zip(lower, upper, strict=True)),
+    )
+
+
+def _ranges(limits_deg: FloatArray) -> _Ranges:
+    limits = np.ascontiguousarray(limits_deg, dtype=float)
+    if limits.shape != (5, 2):
+        raise ValueError(f"joint limits are (lower, upper) of 5 joints, got shape {limits.shape}")
+    return _ranges_of(limits.tobytes())
 
 
 @dataclass(frozen=True)
@@ -123,7 +156,7 @@ _FLOATS: _Ops[float] = _Ops(
 
 
 def _closed_form(
-    target: Vector[Real], pitch: Real, roll: Real, ops: _Ops[Real]
+    target: Vector[Real], pitch: Real, roll: Real, ranges: _Ranges, ops: _Ops[Real]
 ) -> list[Joints[Real]]:
     """The four nominal solutions (front/back x elbow sign), angles in degrees; NaN if none."""
     tx, ty, tz = target
@@ -153,32 +186,32 @@ def _closed_form(
             # Angles may come out a turn away from the limits' range.
             branches.append(
                 (
-                    wrap_degrees(q1 / DEG),
-                    wrap_degrees(q2 / DEG),
-                    wrap_degrees(q3 / DEG),
-                    wrap_degrees(q4 / DEG),
-                    wrap_degrees(r / DEG),
+                    ranges.into_range(0, q1 / DEG),
+                    ranges.into_range(1, q2 / DEG),
+                    ranges.into_range(2, q3 / DEG),
+                    ranges.into_range(3, q4 / DEG),
+                    ranges.into_range(4, r / DEG),
                 )
             )
     return branches
 
 
-def _inside(q: Joints[Real], margin_deg: float) -> Condition:
+def _inside(q: Joints[Real], ranges: _Ranges, margin_deg: float) -> Condition:
     """Whether all five joints are inside the limits less ``margin_deg`` (False for NaN)."""
     inside: Condition = True
-    for angle, lower, upper in zip(q, _LOWER, _UPPER, strict=True):
+    for angle, lower, upper in zip(q, ranges.lower, ranges.upper, strict=True):
         inside = inside & (angle >= lower + margin_deg) & (angle <= upper - margin_deg)
     return inside
 
 
-def _branch_score(q: Joints[Real], margin_deg: float, ops: _Ops[Real]) -> Real:
+def _branch_score(q: Joints[Real], ranges: _Ranges, margin_deg: float, ops: _Ops[Real]) -> Real:
     """How far a branch is from the middle of the joint ranges; inf outside the limits."""
-    off = (q[0] - _MIDDLE[0]) / _HALF_RANGE[0]
+    off = (q[0] - ranges.middle[0]) / ranges.half[0]
     total = off * off
-    for angle, middle, half in zip(q[1:], _MIDDLE[1:], _HALF_RANGE[1:], strict=True):
+    for angle, middle, half in zip(q[1:], ranges.middle[1:], ranges.half[1:], strict=True):
         off = (angle - middle) / half
         total = total + off * off
-    return ops.where(_inside(q, margin_deg), total, math.inf)
+    return ops.where(_inside(q, ranges, margin_deg), total, math.inf)
 
 
 def _newton_step(
@@ -199,6 +232,8 @@ def inverse_kinematics(
     pitch_deg: FloatArray | float,
     roll_deg: FloatArray | float,
     params: FloatArray = NOMINAL,
+    *,
+    limits_deg: FloatArray,
     margin_deg: float = 0.0,
     tolerance_mm: float = 1e-6,
     max_iterations: int = 20,
@@ -206,9 +241,11 @@ def inverse_kinematics(
     """Joint angles that put the tool point at each target with the given wrist pitch and roll.
 
     ``targets_mm`` is (N, 3) in the robot's nominal base frame; ``pitch_deg`` and ``roll_deg``
-    are scalars or (N,). Targets with no solution inside the joint limits (shrunk by
-    ``margin_deg``) come back with ``ok`` False.
+    are scalars or (N,). Each angle comes back as the turn inside the arm's joint limits
+    ``limits_deg`` (5, 2); targets with no solution inside them (shrunk by ``margin_deg``) come
+    back with ``ok`` False.
     """
+    ranges = _ranges(limits_deg)
     targets = np.atleast_2d(np.asarray(targets_mm, dtype=float))
     pitch = np.asarray(pitch_deg, dtype=float)
     roll = np.asarray(roll_deg, dtype=float)
@@ -219,11 +256,14 @@ def inverse_kinematics(
             pitch.ravel().tolist()[0],
             roll.ravel().tolist()[0],
             params,
+            ranges,
             margin_deg,
             tolerance_mm,
             max_iterations,
         )
-    return _solve_many(targets, pitch, roll, params, margin_deg, tolerance_mm, max_iterations)
+    return _solve_many(
+        targets, pitch, roll, params, ranges, margin_deg, tolerance_mm, max_iterations
+    )
 
 
 def _solve_many(
@@ -231,6 +271,7 @@ def _solve_many(
     pitch_deg: FloatArray,
     roll_deg: FloatArray,
     params: FloatArray,
+    ranges: _Ranges,
     margin_deg: float,
     tolerance_mm: float,
     max_iterations: int,
@@ -239,7 +280,7 @@ def _solve_many(
     n = targets.shape[0]
     pitch = np.broadcast_to(pitch_deg, (n,))
     roll = np.broadcast_to(roll_deg, (n,))
-    q = _seed_many(targets, pitch, roll, margin_deg)
+    q = _seed_many(targets, pitch, roll, ranges, margin_deg)
     solvable = np.all(np.isfinite(q), axis=1)
     qs = q[solvable].copy()
     goal = targets[solvable]
@@ -259,20 +300,24 @@ def _solve_many(
         step = _newton_step(columns, (moving[:, 0], moving[:, 1], moving[:, 2]), _ARRAYS)
         rows = np.flatnonzero(active)[still]
         qs[rows, :3] += np.stack(step, axis=-1)
-        qs[rows, 3] = wrap_degrees(pitch[solvable][rows] - qs[rows, 1] - qs[rows, 2])
+        for j in range(3):  # a long step may carry an angle a turn out of its range
+            qs[rows, j] = ranges.into_range(j, qs[rows, j])
+        qs[rows, 3] = ranges.into_range(3, pitch[solvable][rows] - qs[rows, 1] - qs[rows, 2])
         active[np.flatnonzero(active)[~still]] = False
     q[solvable] = qs
-    ok = solvable & (residual < tolerance_mm) & _inside(tuple(q.T), margin_deg)
+    ok = solvable & (residual < tolerance_mm) & _inside(tuple(q.T), ranges, margin_deg)
     return IKResult(q, ok, residual)
 
 
 def _seed_many(
-    targets: FloatArray, pitch: FloatArray, roll: FloatArray, margin_deg: float
+    targets: FloatArray, pitch: FloatArray, roll: FloatArray, ranges: _Ranges, margin_deg: float
 ) -> FloatArray:
     """Per target, the closed-form branch ``_branch_score`` prefers (N, 5); NaN if none."""
     with np.errstate(invalid="ignore"):
-        branches = _closed_form((targets[:, 0], targets[:, 1], targets[:, 2]), pitch, roll, _ARRAYS)
-    score = np.stack([_branch_score(b, margin_deg, _ARRAYS) for b in branches])
+        branches = _closed_form(
+            (targets[:, 0], targets[:, 1], targets[:, 2]), pitch, roll, ranges, _ARRAYS
+        )
+    score = np.stack([_branch_score(b, ranges, margin_deg, _ARRAYS) for b in branches])
     best = np.argmin(score, axis=0)
     # Per joint, each target's value from its best branch (no (4, N, 5) copy of all branches).
     chosen = np.stack([np.choose(best, [b[j] for b in branches]) for j in range(5)], axis=-1)
@@ -285,13 +330,14 @@ def _solve_one(
     pitch: float,
     roll: float,
     params: FloatArray,
+    ranges: _Ranges,
     margin_deg: float,
     tolerance_mm: float,
     max_iterations: int,
 ) -> IKResult:
     """``inverse_kinematics`` of one target, in Python floats."""
-    branches = _closed_form(target, pitch, roll, _FLOATS)
-    scores = [_branch_score(b, margin_deg, _FLOATS) for b in branches]
+    branches = _closed_form(target, pitch, roll, ranges, _FLOATS)
+    scores = [_branch_score(b, ranges, margin_deg, _FLOATS) for b in branches]
     best = min(range(len(branches)), key=scores.__getitem__)
     if scores[best] == math.inf:
         return IKResult(np.full((1, 5), np.nan), np.array([False]), np.array([math.inf]))
@@ -308,10 +354,12 @@ def _solve_one(
             break
         columns = [_joint_column(axis, origin, position) for axis, origin in frames[:4]]
         step = _newton_step(columns, error, _FLOATS)
-        q[0], q[1], q[2] = q[0] + step[0], q[1] + step[1], q[2] + step[2]
-        q[3] = wrap_degrees(pitch - q[1] - q[2])
+        q[0] = ranges.into_range(0, q[0] + step[0])
+        q[1] = ranges.into_range(1, q[1] + step[1])
+        q[2] = ranges.into_range(2, q[2] + step[2])
+        q[3] = ranges.into_range(3, pitch - q[1] - q[2])
     joints = (q[0], q[1], q[2], q[3], q[4])
-    ok = residual < tolerance_mm and bool(_inside(joints, margin_deg))
+    ok = residual < tolerance_mm and bool(_inside(joints, ranges, margin_deg))
     return IKResult(np.array([q]), np.array([ok]), np.array([residual]))
 
 

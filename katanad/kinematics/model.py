@@ -82,11 +82,11 @@ PAPER_PARAMETERS: tuple[str, ...] = (
 )  # fmt: skip
 
 N_JOINTS = 5
-#: Joint limits in degrees (Table 1), rows = joints 1..5, columns = (lower, upper).
-JOINT_LIMITS: FloatArray = np.array(
-    [[-169.5, 169.5], [-30.0, 102.0], [-122.5, 122.5], [-112.0, 112.0], [-168.0, 168.0]]
-)
-JOINT_LIMITS.setflags(write=False)
+# Joint limits are the arm's, never Table 1's: Table 1's theta column gives each joint's span (the
+# datasheet's 339/132/245/224/336 deg) laid about zero, not where the arm's ranges lie in these
+# angles. Every function that needs them takes them: ``limits_deg`` (5, 2), rows joints 1..5,
+# columns (lower, upper), from ``Arm.joint_limits_deg`` or, with no arm, the stock Katana 450's
+# (``katanad.arm.coding.STOCK_LIMITS_DEG``).
 
 #: Paper's Table 2 (standard identification): the errors of a real Katana 450. The emulator and
 #: the paper reproduction use it as the "true" arm.
@@ -188,11 +188,15 @@ def indices_of(names: tuple[str, ...] | list[str]) -> NDArray[np.intp]:
     return np.array([INDEX[n] for n in names], dtype=np.intp)
 
 
-def within_limits(q_deg: FloatArray, margin_deg: float = 0.0) -> NDArray[np.bool_]:
-    """Per configuration (rows of ``q_deg``), whether all five joints are inside the limits."""
+def within_limits(
+    q_deg: FloatArray, limits_deg: FloatArray, margin_deg: float = 0.0
+) -> NDArray[np.bool_]:
+    """Per configuration (rows of ``q_deg``), whether all five joints are inside ``limits_deg``
+    (5, 2) less ``margin_deg``."""
     q = np.atleast_2d(q_deg)
-    lower = JOINT_LIMITS[:, 0] + margin_deg
-    upper = JOINT_LIMITS[:, 1] - margin_deg
+    limits = np.asarray(limits_deg, dtype=float)
+    lower = limits[:, 0] + margin_deg
+    upper = limits[:, 1] - margin_deg
     ok: NDArray[np.bool_] = np.all((q >= lower) & (q <= upper), axis=-1)
     return ok
 

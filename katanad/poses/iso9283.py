@@ -6,7 +6,7 @@ space. How the cube is found here:
 1. Reachability is a property of (horizontal distance rho, height z) alone: joint 1 spins the
    rest of the arm about the base z axis, and for targets in front of the robot
    (+x half space, the cube's near face ``front_clearance_mm`` out)
-   its +-169.5 deg range is never the binding limit. So a 2-D map ``reachable[rho, z]`` is
+   its range (a stock arm's -173.35..165.65 deg) is never the binding limit. So a 2-D map ``reachable[rho, z]`` is
    computed once: a cell is reachable when some wrist orientation from a grid (pitch x roll)
    has an inverse-kinematics solution inside the joint limits (less a margin) whose tool point,
    wrist and forearm all stay above the floor plus a clearance.
@@ -40,15 +40,28 @@ _P = parameters_to_mapping(NOMINAL)
 
 @dataclass(frozen=True)
 class WorkspaceLimits:
-    """What counts as reachable when placing poses."""
+    """What counts as reachable when placing poses: inside the arm's joint limits (deg, per
+    joint 1..5 (lower, upper), the arm's own: ``Arm.joint_limits_deg``) less a margin, and
+    above the floor."""
 
+    joint_limits_deg: tuple[tuple[float, float], ...]
     floor_clearance_mm: float = 50.0
     joint_margin_deg: float = 5.0
-    pitch_grid_deg: tuple[float, ...] = tuple(np.arange(-90.0, 91.0, 15.0))
-    roll_grid_deg: tuple[float, ...] = tuple(np.arange(-150.0, 151.0, 30.0))
+    pitch_grid_deg: tuple[float, ...] = tuple(np.arange(-180.0, 180.0, 15.0))
+    roll_grid_deg: tuple[float, ...] = tuple(np.arange(-180.0, 180.0, 30.0))
     cell_mm: float = 20.0
     #: The cube's nearest face is at least this far in front of the base axis (+x).
     front_clearance_mm: float = 100.0
+
+    @classmethod
+    def of(cls, joint_limits_deg: FloatArray) -> WorkspaceLimits:
+        """The workspace of an arm with joint limits ``joint_limits_deg`` (5, 2), the other
+        fields at their defaults."""
+        return cls(tuple((float(lo), float(hi)) for lo, hi in np.asarray(joint_limits_deg)))
+
+    def joint_array(self) -> FloatArray:
+        """The joint limits as a (5, 2) array."""
+        return np.array(self.joint_limits_deg, dtype=float)
 
 
 @dataclass(frozen=True)
@@ -85,7 +98,11 @@ def _feasible(
     n, k = targets.shape[0], pitch.size
     tiled = np.repeat(targets, k, axis=0)
     result = inverse_kinematics(
-        tiled, np.tile(pitch, n), np.tile(roll, n), margin_deg=limits.joint_margin_deg
+        tiled,
+        np.tile(pitch, n),
+        np.tile(roll, n),
+        limits_deg=limits.joint_array(),
+        margin_deg=limits.joint_margin_deg,
     )
     ok = result.ok.copy()
     floor = FLOOR_Z_MM + limits.floor_clearance_mm
@@ -109,9 +126,8 @@ def reachability_map(limits: WorkspaceLimits) -> tuple[FloatArray, FloatArray, N
 
 
 @functools.lru_cache(maxsize=8)
-def largest_cube(limits: WorkspaceLimits | None = None) -> Cube:
+def largest_cube(limits: WorkspaceLimits) -> Cube:
     """The largest axis-aligned cube of reachable tool positions in front of the robot."""
-    limits = limits or WorkspaceLimits()
     rho, z, reachable = reachability_map(limits)
     cell = limits.cell_mm
     # blocked[i, j] = number of unreachable cells with rho index < i and z index < j.
@@ -139,14 +155,13 @@ def largest_cube(limits: WorkspaceLimits | None = None) -> Cube:
 
 
 def cube_poses(
+    limits: WorkspaceLimits,
     count: int = 118,
     seed: int = 0,
-    limits: WorkspaceLimits | None = None,
     cube: Cube | None = None,
     face_margin: float = 0.1,
 ) -> PoseSet:
     """``count`` reachable poses in the cube, each with a wrist orientation that reaches it."""
-    limits = limits or WorkspaceLimits()
     cube = cube or largest_cube(limits)
     rng = np.random.default_rng(seed)
     pitch, roll = _orientation_grid(limits)

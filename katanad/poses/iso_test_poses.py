@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from katanad.kinematics.forward import frame_origins
 from katanad.kinematics.inverse import inverse_kinematics
-from katanad.kinematics.model import JOINT_LIMITS, FloatArray
+from katanad.kinematics.model import FloatArray
 from katanad.poses.iso9283 import FLOOR_Z_MM, Cube, WorkspaceLimits
 
 #: The unit-cube coordinates (0 = minimum, 1 = maximum, per axis) of corners C1..C8.
@@ -187,6 +187,7 @@ def _worst_margins(
         np.tile(np.repeat(pitch, n), m),
         np.tile(np.repeat(roll, n), m),
         params,
+        limits_deg=limits.joint_array(),
         margin_deg=limits.joint_margin_deg,
     )
     ok = result.ok.copy()
@@ -196,7 +197,8 @@ def _worst_margins(
     reaches = ok.reshape(m, k, n)
     q = result.q.reshape(m, k, n, 5)
     with np.errstate(invalid="ignore"):
-        to_limit = np.minimum(q - JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1] - q)
+        joints = limits.joint_array()
+        to_limit = np.minimum(q - joints[:, 0], joints[:, 1] - q)
     every = reaches.all(axis=2)
     worst: FloatArray = np.where(every, to_limit.min(axis=(2, 3)), -np.inf)
     mean: FloatArray = np.where(every, to_limit.mean(axis=(2, 3)), -np.inf)

@@ -14,10 +14,11 @@ from dataclasses import dataclass
 from typing import Any
 
 from katanad.arm import JointState
+from katanad.arm.coding import STOCK_LIMITS_DEG
 from katanad.drivers.tracker import PoseSample
 from katanad.errors import InputError
 from katanad.kinematics.forward import euler_zxz
-from katanad.kinematics.model import JOINT_LIMITS, N_JOINTS
+from katanad.kinematics.model import N_JOINTS
 
 #: The JSON Schema (``protocols/schemas/<name>.json``) this record conforms to.
 SCHEMA = "katanad.CampaignPose"
@@ -175,10 +176,11 @@ class _Fields:
         return values
 
     def joint_angles(self, name: str) -> Numbers:
-        """Five joint angles the encoders can have read: inside the joint limits, give or take
-        ``READING_TOLERANCE_DEG`` (a settled servo may sit a count or two past a limit)."""
+        """Five joint angles the encoders can have read: inside a stock arm's joint ranges (a
+        recording does not say which arm's), give or take ``READING_TOLERANCE_DEG`` (a settled
+        servo may sit a count or two past a limit)."""
         q = self.numbers(name, N_JOINTS)
-        for j, (angle, (lo, hi)) in enumerate(zip(q, JOINT_LIMITS, strict=True), start=1):
+        for j, (angle, (lo, hi)) in enumerate(zip(q, STOCK_LIMITS_DEG, strict=True), start=1):
             if not lo - READING_TOLERANCE_DEG <= angle <= hi + READING_TOLERANCE_DEG:
                 raise InputError(
                     f"{self.where}: {name}: joint {j} at {angle:g} deg is outside its limits "

@@ -14,6 +14,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from katanad.arm.backends import planned_joint_limits
 from katanad.campaign.poses import plan_poses
 from katanad.errors import InputError
 from katanad.plan import Plan, validate
@@ -76,7 +77,7 @@ def _admit_poses_file(plan: Plan, data: Path) -> Plan:
         raise InputError(f"{where}: no such file under the service's data directory {data}")
     plan = replace(plan, poses=replace(plan.poses, file=str(real)))
     try:
-        plan_poses(plan)
+        plan_poses(plan, planned_joint_limits(plan.bus))
     except InputError:
         raise InputError(
             f"{where}: not a usable pose list (a CSV with columns q1..q5 in degrees within "
