@@ -2,15 +2,20 @@
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
-STAMP  := $(VENV)/.installed
+# What katanad needs to run (the demo), and on top of it what its tests and linters need.
+STAMP     := $(VENV)/.installed
+DEV_STAMP := $(VENV)/.installed-dev
 
 .PHONY: demo reproduce test lint bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -m pip install --quiet -e .
 	touch $(STAMP)
+
+$(DEV_STAMP): $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $(DEV_STAMP)
 
 demo: $(STAMP)
 	$(BIN)/katanad run-campaign config/plans/demo.yaml
@@ -18,7 +23,7 @@ demo: $(STAMP)
 reproduce: $(STAMP)
 	$(BIN)/python tools/reproduce_paper.py --plots out/reproduction
 
-lint: $(STAMP)
+lint: $(DEV_STAMP)
 	$(BIN)/ruff check katanad drivers protocols tools tests
 	$(BIN)/ruff format --check katanad drivers protocols tools tests
 	$(BIN)/mypy
@@ -33,9 +38,10 @@ $(AJV): tests/ajv/package.json tests/ajv/package-lock.json
 # Many tests run katanad as a subprocess. Where PYTHONDONTWRITEBYTECODE is
 # set (as on the lab's CI machines) none of them caches its bytecode, so each would compile
 # katanad from source at start-up (about a third of a second): compile it once, first.
+# One pytest worker per core (pytest-xdist): every test has its own ports and directories.
 test: lint $(AJV)
 	$(BIN)/python -m compileall -q katanad drivers protocols
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto
 
 # The benchmarks run in their own environment, with the peer libraries: pybotics 3 pins
 # numpy < 2 (so pip picks roboticstoolbox-python 1.4.x, whose pgraph-python allows it), which the

@@ -8,11 +8,14 @@ a free port and its own non-volatile memory directory, and is torn down after th
 from __future__ import annotations
 
 import dataclasses
+import threading
 import uuid
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import can
 import pytest
 from stock_arm import AT_THE_STOPS
 
@@ -122,3 +125,28 @@ def rig(make_rig: RigFactory) -> Rig:
 def arm(rig: Rig) -> CanopenArm:
     """The driver connected to ``rig`` and homed."""
     return rig.connect()
+
+
+@contextmanager
+def sdo_downloads(channel: str, every_request: bool = False) -> Iterator[list[tuple[int, ...]]]:
+    """The SDO download requests sent to the nodes on the channel while inside, in order: (node,
+    index, sub, value) of each (expedited: the model's values are 4 bytes); with
+    ``every_request``, every SDO request (uploads too)."""
+    seen: list[tuple[int, ...]] = []
+    lock = threading.Lock()
+
+    def on_frame(message: can.Message) -> None:
+        node, data = message.arbitration_id - 0x600, message.data
+        download = len(data) == 8 and data[0] & 0xE0 == 0x20
+        if 1 <= node <= 6 and (download or every_request):
+            index, sub, value = int.from_bytes(data[1:3], "little"), data[3], data[4:8]
+            with lock:
+                seen.append((node, index, sub, int.from_bytes(value, "little")))
+
+    listener = can.Bus(interface="virtual", channel=channel)
+    notifier = can.Notifier(listener, [on_frame], timeout=0.05)
+    try:
+        yield seen
+    finally:
+        notifier.stop()
+        listener.shutdown()

@@ -5,17 +5,14 @@ whose firmware predates the object."""
 from __future__ import annotations
 
 import json
-import threading
 import uuid
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import can
 import canopen
 import numpy as np
 import pytest
+from bus_fixtures import sdo_downloads
 from model_write import EFFECTS_A, EFFECTS_B
 
 from katanad.arm.coding import SOFT_LIMITS_COUNTS, link_records
@@ -69,31 +66,6 @@ def _observed_effects(channel: str) -> dict[int, tuple[float, float]]:
         network.disconnect()
 
 
-@contextmanager
-def _downloads(channel: str, every_request: bool = False) -> Iterator[list[tuple[int, ...]]]:
-    """The SDO download requests sent to the nodes on the channel while inside, in order: (node,
-    index, sub, value) of each (expedited: the model's values are 4 bytes); with
-    ``every_request``, every SDO request (uploads too)."""
-    seen: list[tuple[int, ...]] = []
-    lock = threading.Lock()
-
-    def on_frame(message: can.Message) -> None:
-        node, data = message.arbitration_id - 0x600, message.data
-        download = len(data) == 8 and data[0] & 0xE0 == 0x20
-        if 1 <= node <= 6 and (download or every_request):
-            index, sub, value = int.from_bytes(data[1:3], "little"), data[3], data[4:8]
-            with lock:
-                seen.append((node, index, sub, int.from_bytes(value, "little")))
-
-    listener = can.Bus(interface="virtual", channel=channel)
-    notifier = can.Notifier(listener, [on_frame], timeout=0.05)
-    try:
-        yield seen
-    finally:
-        notifier.stop()
-        listener.shutdown()
-
-
 def test_joint_effects_are_written_with_the_model_read_back_and_survive_a_power_cycle(
     rig: Rig,
 ) -> None:
@@ -137,7 +109,7 @@ def test_a_change_of_effects_alone_is_sent_where_it_differs_under_the_writing_st
     changed = dict(EFFECTS_A) | {3: (EFFECTS_A[3][0], EFFECTS_B[3][1])}  # joint 3's backlash
     with _driver(rig.bus) as driver:
         driver.write_model(CALIBRATED, 1, stamp=STAMP, effects=EFFECTS_A)
-        with _downloads(rig.channel) as sent:
+        with sdo_downloads(rig.channel) as sent:
             written = driver.write_model(CALIBRATED, 1, stamp=STAMP + 1, effects=changed)
         assert dict(written.effects) == changed
     to_node_3 = [(index, sub) for node, index, sub, _ in sent if node == 3]
@@ -221,7 +193,7 @@ def test_an_arm_without_the_effects_object_reads_zeros_and_takes_only_a_geometri
         only_joint_2 = ZERO | {2: (0.01, 0.0)}  # any non-zero effect, on any joint
         for effects in (EFFECTS_A, only_joint_2):
             with (
-                _downloads(channel) as sent,
+                sdo_downloads(channel) as sent,
                 pytest.raises(ParameterWriteError, match="node 4 has no joint-effects") as info,
             ):
                 driver.write_model(CALIBRATED, 2, stamp=STAMP, effects=effects)
@@ -239,7 +211,7 @@ def test_an_arm_without_the_effects_object_reads_zeros_and_takes_only_a_geometri
 
 
 def test_joint_effects_that_cannot_be_stored_are_refused_before_any_frame(rig: Rig) -> None:
-    with _driver(rig.bus) as driver, _downloads(rig.channel, every_request=True) as sent:
+    with _driver(rig.bus) as driver, sdo_downloads(rig.channel, every_request=True) as sent:
         for effects, message in (
             ({1: (0.0, 0.0)}, "one pair per joint node"),
             (ZERO | {6: (0.0, 0.0)}, "one pair per joint node"),

@@ -5,16 +5,13 @@ memory from before the object, a node whose firmware lacks it): never read as th
 from __future__ import annotations
 
 import json
-import threading
 import uuid
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import can
 import canopen
 import pytest
+from bus_fixtures import sdo_downloads
 from cli import run_katanad
 from emulator_process import emulator_process
 from model_write import socketcand_plan
@@ -80,36 +77,12 @@ def _conventions(channel: str) -> dict[int, int]:
         network.disconnect()
 
 
-@contextmanager
-def _downloads(channel: str) -> Iterator[list[tuple[int, int, int]]]:
-    """The expedited SDO downloads sent to the nodes on the channel while inside, in order:
-    (node, index, value)."""
-    seen: list[tuple[int, int, int]] = []
-    lock = threading.Lock()
-
-    def on_frame(message: can.Message) -> None:
-        node, data = message.arbitration_id - 0x600, message.data
-        if 1 <= node <= 6 and len(data) == 8 and data[0] & 0xE0 == 0x20:
-            with lock:
-                seen.append(
-                    (node, int.from_bytes(data[1:3], "little"), int.from_bytes(data[4:8], "little"))
-                )
-
-    listener = can.Bus(interface="virtual", channel=channel)
-    notifier = can.Notifier(listener, [on_frame], timeout=0.05)
-    try:
-        yield seen
-    finally:
-        notifier.stop()
-        listener.shutdown()
-
-
-def _never_old_on_the_way(sent: list[tuple[int, int, int]], start: tuple[int, int]) -> None:
+def _never_old_on_the_way(sent: list[tuple[int, ...]], start: tuple[int, int]) -> None:
     """Walked download by download from ``start`` (stamp, convention), no node ever holds a
     written model (stamp non-zero, the writing stamp included) under another convention than
     the arm's: a write cut at any moment leaves an arm katanad can still open and put right."""
     held = dict.fromkeys(co.ALL_NODES, start)
-    for node, index, value in sent:
+    for node, index, _, value in sent:
         stamp, convention = held[node]
         if index == co.CALIBRATION_STAMP:
             stamp = value
@@ -117,7 +90,7 @@ def _never_old_on_the_way(sent: list[tuple[int, int, int]], start: tuple[int, in
             convention = value
         held[node] = stamp, convention
         assert stamp == 0 or convention == ARM_CONVENTION, (node, f"0x{index:04X}", sent)
-    assert any(index == co.MODEL_CONVENTION for _, index, _ in sent)  # not a vacuous walk
+    assert any(index == co.MODEL_CONVENTION for _, index, _, _ in sent)  # not a vacuous walk
 
 
 def test_params_read_refuses_an_arm_whose_memory_predates_the_convention_object(
@@ -154,7 +127,7 @@ def test_a_never_written_arm_from_before_the_object_reads_and_a_write_marks_ever
         with _driver(_virtual(channel)) as driver:
             assert driver.records is not None and set(driver.records.stamps.values()) == {0}
             assert _conventions(channel) == dict.fromkeys(co.ALL_NODES, OLD_CONVENTION)
-            with _downloads(channel) as sent:
+            with sdo_downloads(channel) as sent:
                 written = driver.write_model(CALIBRATED, 7, stamp=STAMP)
         assert _conventions(channel) == dict.fromkeys(co.ALL_NODES, ARM_CONVENTION)
     _never_old_on_the_way(sent, (0, OLD_CONVENTION))
@@ -178,17 +151,17 @@ def test_a_write_stopped_half_way_puts_the_old_convention_back_with_the_records(
 
     with _driver(rig.bus) as driver:
         before = driver.records
-        with _downloads(rig.channel) as sent, pytest.raises(ParameterWriteError) as info:
+        with sdo_downloads(rig.channel) as sent, pytest.raises(ParameterWriteError) as info:
             driver.write_model(CALIBRATED, 7, stamp=STAMP, should_stop=stop_before_node_4)
         assert info.value.outcome.unchanged and info.value.outcome.rolled_back == (1, 2, 3)
         assert _conventions(rig.channel) == dict.fromkeys(co.ALL_NODES, OLD_CONVENTION)
         assert driver.read_model() == before
     _never_old_on_the_way(sent, (0, OLD_CONVENTION))
-    assert [(i, v) for n, i, v in sent if n == 1 and i == co.MODEL_CONVENTION] == [
+    assert [(i, v) for n, i, _, v in sent if n == 1 and i == co.MODEL_CONVENTION] == [
         (co.MODEL_CONVENTION, ARM_CONVENTION),  # the write's, before the writing stamp ...
         (co.MODEL_CONVENTION, OLD_CONVENTION),  # ... the rollback's, after the old stamp
     ]
-    assert (1, co.CALIBRATION_STAMP, WRITING_STAMP) in sent
+    assert (1, co.CALIBRATION_STAMP, 0, WRITING_STAMP) in sent
 
 
 def test_a_node_without_the_convention_object_is_refused_holding_a_model_and_takes_none(
@@ -226,7 +199,7 @@ def test_a_node_without_the_convention_object_is_refused_holding_a_model_and_tak
         ),
         _driver(_virtual(channel)) as driver,  # the factory's model: read under either
     ):
-        with _downloads(channel) as sent, pytest.raises(ParameterWriteError) as info:
+        with sdo_downloads(channel) as sent, pytest.raises(ParameterWriteError) as info:
             driver.write_model(CALIBRATED, 7, stamp=STAMP)
         assert sent == []
         assert info.value.outcome.unchanged and "nothing was written" in str(info.value)
