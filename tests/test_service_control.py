@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import jsonschema
+import numpy as np
 import yaml
 import zenoh
 from cli import run_katanad
@@ -356,6 +357,31 @@ def test_poses_file_outside_the_data_directory_is_refused_without_its_contents(
     assert len(events) == 7 and not any(SECRET in e["message"] for e in events)
     assert SECRET not in log_since(service, mark)
     assert campaigns_started(service) == started
+
+
+def test_a_pose_list_below_the_table_or_too_long_is_refused_at_admission(
+    service: Service, session: zenoh.Session
+) -> None:
+    """Issue 27, defects 2 and 3: a list sent over Zenoh passes a campaign's checks before the
+    reply (a pose with the wrist below the table; more rows than a plan may measure), and
+    admission reads and checks it without ordering it, so the service answers at once."""
+    good = cube_poses(STOCK_WORKSPACE, 30, seed=5).q_deg
+    low = good.copy()
+    low[3] = (0.0, 10.0, -100.0, -60.0, 0.0)  # the wrist 32 mm below the table
+    long = np.repeat(good, 34, axis=0)  # 1020 rows
+    started = campaigns_started(service)
+    for name, rows in (("low.csv", low), ("long.csv", long)):
+        lines = ["q1,q2,q3,q4,q5", *(",".join(f"{v:.4f}" for v in row) for row in rows)]
+        (service.data / name).write_text("\n".join(lines) + "\n", encoding="utf-8")
+        reply = ask_exact(
+            session, "control/start", plan_text(poses={"generator": "list", "file": name})
+        )
+        jsonschema.validate(reply, CONTROL_REPLY)
+        assert reply["ok"] is False and reply["exit_code"] == 2, reply
+        assert "not a usable pose list" in reply["error"], reply
+        assert "above the table" in reply["error"] and "at most 1000 rows" in reply["error"]
+    assert campaigns_started(service) == started
+    assert ask(session, "status")["campaign"]["running"] is False
 
 
 def test_paths_under_the_data_directory_are_accepted_and_abort_names_the_campaign(

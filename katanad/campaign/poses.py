@@ -16,11 +16,11 @@ import numpy as np
 from katanad.calibration.identifiability import Identifiability, analyse
 from katanad.calibration.problem import EXTENDED_NAMES, extend, linearise_extended
 from katanad.errors import InputError
-from katanad.interchange.csv import read_joint_angles
+from katanad.interchange.csv import read_pose_list
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import NOMINAL, PAPER_PARAMETERS, PARAMETER_NAMES, FloatArray
-from katanad.plan import Plan
-from katanad.poses.iso9283 import Cube, cube_poses, largest_cube
+from katanad.plan import MAX_POSES, Plan
+from katanad.poses.iso9283 import Cube, cube_poses, first_outside, largest_cube
 from katanad.poses.optimal import detmax
 from katanad.poses.sequence import PoseOrder, SequencingError, sequence_poses
 from katanad.recording.pose_record import PoseRecord
@@ -57,6 +57,20 @@ def _silent(_: str) -> None:
     pass
 
 
+def listed_poses(plan: Plan, limits_deg: FloatArray) -> FloatArray:
+    """The poses of ``poses.file`` (generator list) on an arm with joint limits ``limits_deg``,
+    each checked as generated poses are: inside the limits less ``poses.joint_margin_deg``, the
+    arm above the table plus ``poses.floor_clearance_mm``, at most MAX_POSES of them; InputError
+    naming the file and row otherwise. Cheap (no ordering): admission runs it too."""
+    path = Path(str(plan.poses.file))
+    poses = read_pose_list(path, limits_deg, MAX_POSES)
+    outside = first_outside(poses.q_deg, plan.poses.workspace(limits_deg))
+    if outside is not None:
+        i, why = outside
+        raise InputError(f"{path}: row {poses.rows[i]}: {why}")
+    return poses.q_deg
+
+
 def plan_poses(
     plan: Plan, limits_deg: FloatArray, progress: PlanningProgress = _silent
 ) -> PosePlan:
@@ -67,7 +81,7 @@ def plan_poses(
     limits = p.workspace(limits_deg)
     cube: Cube | None = None
     if p.generator == "list":
-        q = read_joint_angles(Path(str(p.file)), limits_deg)
+        q = listed_poses(plan, limits_deg)
     else:
         progress("finding the largest ISO 9283 cube")
         cube = largest_cube(limits)

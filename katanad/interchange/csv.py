@@ -143,10 +143,30 @@ def _joints(table: _Columns, limits_deg: FloatArray) -> FloatArray:
     return q
 
 
-def read_joint_angles(path: Path, limits_deg: FloatArray) -> FloatArray:
+@dataclass(frozen=True)
+class PoseList:
+    """A pose CSV's joint angles (N, 5, model degrees) and each one's row in the file."""
+
+    q_deg: FloatArray
+    rows: tuple[int, ...]
+
+
+def read_pose_list(path: Path, limits_deg: FloatArray, max_rows: int | None = None) -> PoseList:
     """Only the ``q1..q5`` columns of a pose CSV (other columns are ignored), each inside the
-    joint limits ``limits_deg`` (5, 2) of the arm the poses are for."""
-    return _joints(_load(path, JOINT_COLUMNS), np.asarray(limits_deg, dtype=float))
+    joint limits ``limits_deg`` (5, 2) of the arm the poses are for; more than ``max_rows``
+    poses are refused."""
+    table = _load(path, JOINT_COLUMNS)
+    if max_rows is not None and len(table.row_numbers) > max_rows:
+        raise InputError(
+            f"{path}: {len(table.row_numbers)} poses; a pose list holds at most {max_rows} "
+            f"(row {table.row_numbers[max_rows]} is the first beyond)"
+        )
+    return PoseList(_joints(table, np.asarray(limits_deg, dtype=float)), table.row_numbers)
+
+
+def read_joint_angles(path: Path, limits_deg: FloatArray) -> FloatArray:
+    """The joint angles of a pose CSV (``read_pose_list``)."""
+    return read_pose_list(path, limits_deg).q_deg
 
 
 def read_measurements(path: Path) -> MeasurementTable:

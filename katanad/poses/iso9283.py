@@ -113,6 +113,36 @@ def _feasible(
     return ok.reshape(n, k), result.q.reshape(n, k, 5)
 
 
+def first_outside(q_deg: FloatArray, limits: WorkspaceLimits) -> tuple[int, str] | None:
+    """The first configuration (row of ``q_deg``) a plan may not measure at, and why: a joint
+    inside its limits' margin, or the forearm, wrist or tool point below the floor plus the
+    clearance (by the nominal model); None if every row is fine. The check every pose passes,
+    however it came into the plan (generated poses pass it by construction)."""
+    q = np.atleast_2d(np.asarray(q_deg, dtype=float))
+    joints = limits.joint_array()
+    margin = limits.joint_margin_deg
+    close = (q < joints[:, 0] + margin) | (q > joints[:, 1] - margin)
+    heights = frame_origins(q, NOMINAL)[:, 3:, 2]  # forearm (joint 4), wrist, tool point
+    floor = FLOOR_Z_MM + limits.floor_clearance_mm
+    low = heights <= floor
+    bad = close.any(axis=1) | low.any(axis=1)
+    if not bad.any():
+        return None
+    i = int(np.argmax(bad))
+    if close[i].any():
+        j = int(np.argmax(close[i]))
+        lo, hi = joints[j]
+        return i, (
+            f"joint {j + 1} at {q[i, j]:g} deg is within {margin:g} deg of its limits "
+            f"[{lo:g}, {hi:g}] (poses.joint_margin_deg)"
+        )
+    part = ("the forearm", "the wrist", "the tool point")[int(np.argmax(low[i]))]
+    return i, (
+        f"{part} is at z {heights[i].min():.1f} mm, below the table plus "
+        f"poses.floor_clearance_mm ({floor:g} mm in the base frame)"
+    )
+
+
 def reachability_map(limits: WorkspaceLimits) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
     """Cell centres in rho and z (mm) and whether each (rho, z) cell is reachable."""
     reach = _P["a2"] + _P["a3"] + np.hypot(_P["d5"], _P["d6"])  # fully stretched

@@ -15,9 +15,9 @@ from pathlib import Path
 from typing import Any
 
 from katanad.arm.backends import planned_joint_limits
-from katanad.campaign.poses import plan_poses
+from katanad.campaign.poses import listed_poses
 from katanad.errors import InputError
-from katanad.plan import Plan, validate
+from katanad.plan import MAX_POSES, Plan, validate
 from katanad.service.config import ServiceConfig
 
 
@@ -62,9 +62,11 @@ def admit(doc: Any, config: ServiceConfig) -> tuple[Plan, list[str]]:
 
 
 def _admit_poses_file(plan: Plan, data: Path) -> Plan:
-    """``poses.file``, confined like the output, and loaded now, so that a bad file is
-    refused before anything moves. Its errors quote the file's cells: they are replaced by
-    one that does not, since the reply goes to whoever asked."""
+    """``poses.file``, confined like the output, and loaded and checked now (as a campaign
+    checks it, not yet ordered: ordering a long list takes seconds, which the campaign's worker
+    spends, not the service's loop), so that a bad file is refused before anything moves. Its
+    errors quote the file's cells: they are replaced by one that does not, since the reply goes
+    to whoever asked."""
     given = str(plan.poses.file)
     where = f"plan: poses.file: {json.dumps(given)}"
     real = confined(data, given)
@@ -77,11 +79,12 @@ def _admit_poses_file(plan: Plan, data: Path) -> Plan:
         raise InputError(f"{where}: no such file under the service's data directory {data}")
     plan = replace(plan, poses=replace(plan.poses, file=str(real)))
     try:
-        plan_poses(plan, planned_joint_limits(plan.bus))
+        listed_poses(plan, planned_joint_limits(plan.bus))
     except InputError:
         raise InputError(
-            f"{where}: not a usable pose list (a CSV with columns q1..q5 in degrees within "
-            "the joint limits); `katanad poses` on the service's machine says what is wrong"
+            f"{where}: not a usable pose list (a CSV with columns q1..q5 in degrees, at most "
+            f"{MAX_POSES} rows, each pose inside the joint limits less poses.joint_margin_deg "
+            "and above the table); `katanad poses` on the service's machine says what is wrong"
         ) from None
     return plan
 
