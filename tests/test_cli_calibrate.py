@@ -10,10 +10,12 @@ import numpy as np
 import pytest
 import yaml
 from cli import run_katanad
+from stock_arm import random_joints
 
 from katanad.calibration.problem import Measurements
 from katanad.interchange.csv import write_measurements
 from katanad.interchange.params import read_parameters
+from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import PARAMETER_NAMES
 
 
@@ -196,3 +198,47 @@ def test_influence_over_a_pose_csv(tmp_path: Path) -> None:
     done = run_katanad("influence", "--poses", str(poses), "--json")
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)["poses"] == 2
+
+
+def _measurements_csv(path: Path, q: np.ndarray, position: np.ndarray) -> Path:
+    rows = Measurements(q, position, None, tuple(f"p{i}" for i in range(len(q))))
+    write_measurements(path, rows, ("calib",) * len(q))
+    return path
+
+
+def test_measurements_that_are_not_a_katana_get_a_verdict_in_bounded_time(
+    tmp_path: Path,
+) -> None:
+    """Issue 27, defect 12: tool positions drawn at random (no arm produced them) used to give
+    parameters such as alpha0 33 deg and a2 305 mm with a 153 mm residual, exit 0; now the fit
+    stops at its budget (a long fit tells its progress on stderr) and says the data is not a
+    Katana's."""
+    rng = np.random.default_rng(27)
+    q = random_joints(rng, 2000, 0.9)
+    path = _measurements_csv(tmp_path / "random.csv", q, rng.uniform(-400, 400, (2000, 3)))
+    out = tmp_path / "p.yaml"
+    done = run_katanad("calibrate", str(path), "--out", str(out))
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "these measurements do not fit a Katana 450" in done.stderr
+    assert "did not converge within its budget (100 evaluations" in done.stderr
+    assert "Traceback" not in done.stderr
+    assert not out.exists()
+
+
+def test_a_fit_outside_the_plausibility_band_is_not_taken_for_a_katana(
+    tmp_path: Path, simulated: tuple[Measurements, Measurements], table2_truth: np.ndarray
+) -> None:
+    """Data from an arm whose upper arm is 40 mm longer than a Katana's fits exactly, but not
+    within the band a Katana 450's geometry can lie in: the verdict names the parameter."""
+    calibration, _ = simulated
+    other = table2_truth.copy()
+    other[PARAMETER_NAMES.index("a2")] += 40.0
+    position = forward_kinematics(calibration.q_deg, other).position
+    path = _measurements_csv(tmp_path / "long.csv", calibration.q_deg, position)
+    done = run_katanad("calibrate", str(path), "--out", str(tmp_path / "p.yaml"))
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "do not fit a Katana 450: a2 230 (nominal 190) outside the plausibility band" in (
+        done.stderr
+    )
+    assert "nothing written to --out" in done.stderr and not (tmp_path / "p.yaml").exists()
+    assert "[lm] identified parameters" in done.stdout  # the report is still shown

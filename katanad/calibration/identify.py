@@ -17,7 +17,14 @@ from typing import Any, Literal
 import numpy as np
 
 from katanad.calibration.identifiability import DEFAULT_TOLERANCE, Identifiability, analyse
-from katanad.calibration.methods import PaperOptions, solve_lm, solve_per_pose
+from katanad.calibration.methods import (
+    Budget,
+    BudgetExceededError,
+    FitProgress,
+    PaperOptions,
+    solve_lm,
+    solve_per_pose,
+)
 from katanad.calibration.problem import (
     BASE_NAMES,
     EXTENDED_NAMES,
@@ -27,7 +34,7 @@ from katanad.calibration.problem import (
     predict,
     residuals,
 )
-from katanad.errors import InputError
+from katanad.errors import FaultError, InputError
 from katanad.kinematics.forward import (
     euler_zxz,
     rotation_angle,
@@ -54,6 +61,11 @@ class IdentificationError(InputError):
     """The data cannot support the requested identification (too few poses, bad option)."""
 
 
+class NoFitError(FaultError):
+    """The identification ran and the data does not fit the model: ``lm`` exhausted its budget
+    (the result then has none)."""
+
+
 @dataclass(frozen=True)
 class Options:
     """What to identify and how. Defaults: ``lm`` on the paper's 17, surveyed base."""
@@ -69,6 +81,9 @@ class Options:
     #: Joint effects to identify with the geometry (``compliance2``, ``backlash1``, ...; lm
     #: only): the measurements must carry their torques and approach directions.
     joint_effects: tuple[str, ...] = ()
+    #: What ``lm`` may spend, and whom it tells how far it is.
+    budget: Budget = field(default_factory=Budget)
+    progress: FitProgress | None = None
 
 
 @dataclass(frozen=True)
@@ -274,7 +289,10 @@ def identify(
         )
         free = np.array([EXTENDED_NAMES.index(n) for n in analysis.identified], dtype=np.intp)
         if options.method == "lm":
-            x, iterations = solve_lm(data, x0, free)
+            try:
+                x, iterations = solve_lm(data, x0, free, options.budget, options.progress)
+            except BudgetExceededError as exc:
+                raise NoFitError(f"these measurements do not fit a Katana 450: {exc}") from None
         else:
             weighted = options.method == "influence"
             x, iterations = solve_per_pose(data, x0, free, weighted, options.paper)

@@ -20,6 +20,8 @@ set; each pass is one Cimmino-style sweep, so many passes tend to the least-squa
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -31,6 +33,30 @@ from katanad.calibration.problem import Measurements, linearise_extended
 from katanad.kinematics.model import N_PARAMETERS, FloatArray
 
 Indices = NDArray[np.intp]
+#: Told, after each evaluation of the model over all poses, how many there have been and the
+#: mean tool position error (mm) at that one.
+FitProgress = Callable[[int, float], None]
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How much ``lm`` may spend: evaluations of the model over all poses and seconds. A real
+    Katana's data converges in 5-10 evaluations (the demo's 118 poses: 5); data that is not a
+    Katana's wanders for hundreds, and 200 000 rows take over a second per evaluation."""
+
+    max_evaluations: int = 100
+    time_s: float = 60.0
+
+
+class BudgetExceededError(Exception):
+    """The fit was stopped at its budget, with how far it got."""
+
+    def __init__(self, evaluations: int, seconds: float, mean_error_mm: float) -> None:
+        super().__init__(
+            f"the fit did not converge within its budget ({evaluations} evaluations, "
+            f"{seconds:.0f} s); the mean tool position error was still {mean_error_mm:.3g} mm"
+        )
+        self.mean_error_mm = mean_error_mm
 
 
 @dataclass(frozen=True)
@@ -44,9 +70,19 @@ class PaperOptions:
     combine: Literal["mean", "median"] = "mean"
 
 
-def solve_lm(data: Measurements, start: FloatArray, free: Indices) -> tuple[FloatArray, int]:
-    """Global Levenberg-Marquardt over all poses; returns the vector and function evaluations."""
+def solve_lm(
+    data: Measurements,
+    start: FloatArray,
+    free: Indices,
+    budget: Budget | None = None,
+    progress: FitProgress | None = None,
+) -> tuple[FloatArray, int]:
+    """Global Levenberg-Marquardt over all poses; returns the vector and function evaluations.
+    ``BudgetExceededError`` if it has not converged within ``budget`` (default ``Budget()``)."""
+    budget = budget or Budget()
     cache: dict[bytes, tuple[FloatArray, FloatArray]] = {}
+    started = time.monotonic()
+    evaluations = 0
 
     def full(sub: FloatArray) -> FloatArray:
         x = start.copy()
@@ -54,14 +90,20 @@ def solve_lm(data: Measurements, start: FloatArray, free: Indices) -> tuple[Floa
         return x
 
     def evaluate(sub: FloatArray) -> tuple[FloatArray, FloatArray]:
+        nonlocal evaluations
         key = sub.tobytes()
         if key not in cache:
             cache.clear()
             position, jac = linearise_extended(data.q_deg, full(sub), data.effects)
-            cache[key] = (
-                (position - data.position_mm).ravel(),
-                jac[:, :, free].reshape(-1, free.size),
-            )
+            error = position - data.position_mm
+            cache[key] = (error.ravel(), jac[:, :, free].reshape(-1, free.size))
+            evaluations += 1
+            mean = float(np.linalg.norm(error, axis=1).mean())
+            if progress is not None:
+                progress(evaluations, mean)
+            elapsed = time.monotonic() - started
+            if evaluations >= budget.max_evaluations or elapsed > budget.time_s:
+                raise BudgetExceededError(evaluations, elapsed, mean)
         return cache[key]
 
     # scipy.optimize takes half a second to import: every katanad command that never

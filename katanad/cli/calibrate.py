@@ -9,14 +9,29 @@ from pathlib import Path
 
 import numpy as np
 
-from katanad.calibration.identify import METHODS, IdentificationError, Options, identify
+from katanad.calibration.identify import (
+    METHODS,
+    CalibrationResult,
+    IdentificationError,
+    Options,
+    identify,
+)
 from katanad.calibration.methods import PaperOptions
 from katanad.calibration.problem import Measurements
 from katanad.campaign.measurements import measurements_from_recording
-from katanad.errors import InputError
+from katanad.errors import FaultError, InputError
 from katanad.interchange.csv import read_measurements
 from katanad.interchange.params import read_parameters, write_parameters
-from katanad.kinematics.model import NOMINAL, PAPER_PARAMETERS, PARAMETER_NAMES, FloatArray
+from katanad.kinematics.model import (
+    NOMINAL,
+    PAPER_PARAMETERS,
+    PARAMETER_NAMES,
+    PLAUSIBLE_ANGLE_DEG,
+    PLAUSIBLE_LENGTH_MM,
+    FloatArray,
+    outside_band,
+)
+from katanad.progress import Throttled, stderr_line
 from katanad.recording.reader import campaign_segments, read_recording
 from katanad.tables import calibration_report
 
@@ -138,6 +153,36 @@ def _check_options(args: argparse.Namespace) -> None:
         raise InputError("--max-iterations and --passes must be >= 1")
 
 
+#: A fit whose calibration poses still miss by more than this on average does not describe a
+#: Katana 450 measured by a tracker: the tracker's noise is hundredths of a millimetre and a
+#: real arm's unmodelled errors (play, sag, a loose tool) a few tenths.
+NO_FIT_MM = 1.0
+
+
+def fit_verdict(result: CalibrationResult) -> str | None:
+    """Why the measurements behind ``result`` are not a Katana 450's, or None: parameters
+    outside the plausibility band, or a residual far above what a Katana and a tracker leave."""
+    reasons = []
+    outside = outside_band(result.parameters)
+    if outside:
+        named = ", ".join(
+            f"{PARAMETER_NAMES[i]} {result.parameters[i]:.4g} (nominal {NOMINAL[i]:g})"
+            for i in outside[:4]
+        )
+        more = f" and {len(outside) - 4} more" if len(outside) > 4 else ""
+        reasons.append(
+            f"{named}{more} outside the plausibility band (nominal +- {PLAUSIBLE_LENGTH_MM:g} mm, "
+            f"+- {PLAUSIBLE_ANGLE_DEG:g} deg)"
+        )
+    residual = result.calibration_error["after"]["dp"]
+    if residual > NO_FIT_MM:
+        reasons.append(
+            f"the fitted model still misses the tool by {residual:.3g} mm on average "
+            f"(a Katana and a tracker leave well under {NO_FIT_MM:g} mm)"
+        )
+    return "; ".join(reasons) or None
+
+
 def run(args: argparse.Namespace) -> int:
     _check_options(args)
     calibration, validation = _split(args)
@@ -145,6 +190,7 @@ def run(args: argparse.Namespace) -> int:
     paper = PaperOptions(args.tolerance, args.max_iterations, args.gain, args.passes, args.combine)
     methods = METHODS if args.method == "all" else (args.method,)
     candidates = _candidates(args.parameters)
+    told = Throttled(stderr_line("katanad calibrate"))
     options = [
         Options(
             method,
@@ -152,6 +198,7 @@ def run(args: argparse.Namespace) -> int:
             args.identify_base,
             paper=paper,
             reject_outliers=args.reject_outliers,
+            progress=lambda n, mean: told(f"lm: evaluation {n}, mean error {mean:.4g} mm"),
         )
         for method in methods
     ]
@@ -166,6 +213,12 @@ def run(args: argparse.Namespace) -> int:
             print(json.dumps({"methods": {r.method: r.to_json() for r in results}}, indent=1))
     else:
         print(calibration_report(results))
+    verdict = fit_verdict(results[0])
+    if verdict is not None:
+        raise FaultError(
+            f"{args.file}: these measurements do not fit a Katana 450: {verdict}"
+            + ("; nothing written to --out" if args.out is not None else "")
+        )
     if args.out is not None:
         best = results[0]
         write_parameters(
