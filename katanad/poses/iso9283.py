@@ -91,26 +91,37 @@ def _orientation_grid(limits: WorkspaceLimits) -> tuple[FloatArray, FloatArray]:
     return pitch.ravel(), roll.ravel()
 
 
+#: Target x orientation combinations solved in one IK call: the Newton step's Jacobian is
+#: (rows, 3, 23) doubles, so a whole reachability map (some 450 000 rows) at once would need
+#: gigabytes; blocks of this size keep it to tens of megabytes at the same speed.
+_IK_BLOCK = 1 << 15
+
+
 def _feasible(
     targets: FloatArray, pitch: FloatArray, roll: FloatArray, limits: WorkspaceLimits
 ) -> tuple[NDArray[np.bool_], FloatArray]:
     """For each target x orientation: solved inside limits and above the floor; and the joints."""
     n, k = targets.shape[0], pitch.size
-    tiled = np.repeat(targets, k, axis=0)
-    result = inverse_kinematics(
-        tiled,
-        np.tile(pitch, n),
-        np.tile(roll, n),
-        limits_deg=limits.joint_array(),
-        margin_deg=limits.joint_margin_deg,
-    )
-    ok = result.ok.copy()
-    floor = FLOOR_Z_MM + limits.floor_clearance_mm
-    if ok.any():
-        # Forearm (joint 4), wrist (joint 5) and tool point must all clear the floor.
-        origins = frame_origins(result.q[ok], NOMINAL)[:, 3:, 2]
-        ok[ok] = np.all(origins > floor, axis=1)
-    return ok.reshape(n, k), result.q.reshape(n, k, 5)
+    per_block = max(1, _IK_BLOCK // k)
+    oks, qs = [], []
+    for first in range(0, n, per_block):
+        block = targets[first : first + per_block]
+        m = len(block)
+        result = inverse_kinematics(
+            np.repeat(block, k, axis=0),
+            np.tile(pitch, m),
+            np.tile(roll, m),
+            limits_deg=limits.joint_array(),
+            margin_deg=limits.joint_margin_deg,
+        )
+        ok = result.ok.copy()
+        if ok.any():
+            # Forearm (joint 4), wrist (joint 5) and tool point must all clear the floor.
+            origins = frame_origins(result.q[ok], NOMINAL)[:, 3:, 2]
+            ok[ok] = np.all(origins > FLOOR_Z_MM + limits.floor_clearance_mm, axis=1)
+        oks.append(ok.reshape(m, k))
+        qs.append(result.q.reshape(m, k, 5))
+    return np.concatenate(oks), np.concatenate(qs)
 
 
 def first_outside(q_deg: FloatArray, limits: WorkspaceLimits) -> tuple[int, str] | None:
