@@ -9,6 +9,7 @@ come from them. Every error names the key path and what was expected, e.g.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, get_args
@@ -17,10 +18,9 @@ import numpy as np
 
 from katanad.calibration.identify import Method
 from katanad.drivers.tracker.sampling import PoseSample, SamplingCriteria
-from katanad.errors import InputError
 from katanad.interchange.yaml_input import read_yaml
-from katanad.kinematics.gravity import gravity_direction
 from katanad.kinematics.model import FloatArray
+from katanad.plan_rules import cross_checks
 from katanad.poses.iso9283 import WorkspaceLimits
 from katanad.poses.iso_test_poses import DEFAULT_PLANE
 from katanad.poses.iso_test_poses import PLANES as ISO9283_PLANES
@@ -38,6 +38,7 @@ from katanad.settings import (
     number,
     optional_integer,
     optional_text,
+    optional_vector,
     parameter_set,
     per_joint,
     reference_table,
@@ -338,6 +339,31 @@ class VerificationPlan(Section):
 
 
 @dataclass(frozen=True)
+class CheckPlan(Section):
+    """``check``: the arm, the tracker and the model proved to agree before a campaign moves
+    (``katanad check``; the limits' reasons in ``katanad.calibration.check``)."""
+
+    enabled: bool = setting(
+        boolean(), True, "a campaign runs the check first, and stops if it fails"
+    )
+    start_deg: tuple[float, ...] | None = setting(
+        optional_vector(5, 360.0), None, "start pose; null: the planned pose nearest their middle"
+    )
+    step_deg: float = setting(number(0.5, maximum=15.0), 5.0, "each joint moved -step, +step, back")
+    ratio_tolerance: float = setting(
+        number(0.001, maximum=0.5), 0.02, "a joint's measured/predicted motion may differ by this"
+    )
+    noise_frames: int = setting(integer(10, 10000), 100, "frames sampled at standstill")
+    noise_limit_mm: float = setting(number(0.001, maximum=10.0), 0.05, "tracker noise, per axis")
+    registration_limit_mm: float = setting(
+        number(0.01, maximum=100.0), 1.0, "RMS of the points about the fitted model"
+    )
+    tool_tolerance_mm: float = setting(
+        number(0.1, maximum=100.0), 10.0, "fitted tool length off the model's d6 by at most"
+    )
+
+
+@dataclass(frozen=True)
 class OutputPlan(Section):
     """``output``: where the campaign's directory is made."""
 
@@ -369,6 +395,7 @@ SECTIONS: dict[str, type[Section]] = {
     "calibration": CalibrationPlan,
     "write_back": WriteBackPlan,
     "verification": VerificationPlan,
+    "check": CheckPlan,
     "output": OutputPlan,
     "zenoh": ZenohPlan,
 }
@@ -391,6 +418,7 @@ class Plan:
     calibration: CalibrationPlan = field(default_factory=CalibrationPlan)
     write_back: WriteBackPlan = field(default_factory=WriteBackPlan)
     verification: VerificationPlan = field(default_factory=VerificationPlan)
+    check: CheckPlan = field(default_factory=CheckPlan)
     output: OutputPlan = field(default_factory=OutputPlan)
     zenoh: ZenohPlan = field(default_factory=ZenohPlan)
 
@@ -407,66 +435,12 @@ SCHEMA: dict[str, list[Key]] = {"": keys_of(Plan)} | {
 }
 
 
-def check_bus(bus: BusPlan, where: str) -> None:
-    """The network rule, for every config that names a bus."""
-    if bus.kind == "can" and bus.interface == "udp_multicast":
-        raise InputError(
-            f"{where}: bus.interface: udp_multicast leaves this machine; use socketcand or virtual"
-        )
-    if bus.kind == "kni" and not bus.config:
-        raise InputError(
-            f"{where}: bus.config: expected the arm's KNI configuration file when bus.kind is "
-            "kni (its encoder mapping is what turns counts into angles), got null"
-        )
-    if bus.kind == "kni" and not (bus.host or bus.device):
-        raise InputError(
-            f"{where}: bus.host: expected the controller's address (or bus.device for a serial "
-            "line) when bus.kind is kni, got null"
-        )
-
-
 def validate(doc: Any, where: str = "plan") -> Plan:
     """Check a loaded plan document against ``SCHEMA``; every key gets a value."""
     checked = check_sections(SCHEMA, doc, where)
     plan = Plan(robot=checked[""]["robot"], **typed_sections(checked, SECTIONS))
-    _cross_checks(plan, where)
+    cross_checks(plan, where)
     return plan
-
-
-def _cross_checks(plan: Plan, where: str) -> None:
-    poses, sampling = plan.poses, plan.sampling
-    if poses.generator == "list" and not poses.file:
-        raise InputError(
-            f"{where}: poses.file: expected a CSV path when poses.generator is list, got null"
-        )
-    if poses.generator == "optimal" and poses.candidates < 2 * poses.count:
-        raise InputError(
-            f"{where}: poses.candidates: expected at least twice poses.count "
-            f"({2 * poses.count}) when poses.generator is optimal, got {poses.candidates}"
-        )
-    motion = plan.motion
-    if motion.final_approach == "unidirectional" and (
-        motion.final_approach_deg >= poses.joint_margin_deg
-    ):
-        raise InputError(
-            f"{where}: motion.final_approach_deg: expected less than poses.joint_margin_deg "
-            f"({poses.joint_margin_deg}) so the lead-in stays inside the joint limits, got "
-            f"{motion.final_approach_deg}"
-        )
-    if sampling.min_frames > sampling.frames:
-        raise InputError(
-            f"{where}: sampling.min_frames: expected at most sampling.frames ({sampling.frames}), "
-            f"got {sampling.min_frames}"
-        )
-    if not 0.0 <= plan.calibration.holdout < 0.9:
-        raise InputError(
-            f"{where}: calibration.holdout: expected a fraction in [0, 0.9), got {plan.calibration.holdout}"
-        )
-    try:
-        gravity_direction(plan.calibration.gravity, "calibration.gravity")
-    except ValueError as exc:
-        raise InputError(f"{where}: {exc}") from None
-    check_bus(plan.bus, where)
 
 
 def load_plan(path: Path) -> Plan:
@@ -481,7 +455,9 @@ def load_plan(path: Path) -> Plan:
 
 
 def _beside(name: str | None, folder: Path) -> str | None:
-    return str((folder / name).resolve()) if name else name
+    # os.path.realpath, not Path.resolve: on a symlink loop resolve raises RuntimeError (an
+    # internal error), realpath leaves the loop for the file's reader to name (issue 27).
+    return os.path.realpath(folder / name) if name else name
 
 
 def bus_files_beside(bus: BusPlan, folder: Path) -> BusPlan:

@@ -163,6 +163,15 @@ def vector(length: int, bound: float) -> tuple[Checker, str]:
     return check, expected
 
 
+def optional_vector(length: int, bound: float) -> tuple[Checker, str]:
+    vector_check, expected = vector(length, bound)
+
+    def check(v: Any) -> list[float] | None:
+        return None if v is None else vector_check(v)
+
+    return check, f"{expected} or null"
+
+
 def per_joint(minimum: float, maximum: float) -> tuple[Checker, str]:
     """A number for all five joints, or a list of five."""
     expected = f"a number in ({minimum:g}, {maximum:g}] or a list of 5 such numbers"

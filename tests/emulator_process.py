@@ -71,16 +71,27 @@ class EmulatorProcess:
 
 
 @contextmanager
-def emulator_process(state: Path, kni: bool = False) -> Iterator[EmulatorProcess]:
+def emulator_process(
+    state: Path,
+    kni: bool = False,
+    truth: Path | None = None,
+    ports: EmulatorProcess | None = None,
+) -> Iterator[EmulatorProcess]:
+    """``katanad emulate`` in its own process on free loopback ports, with the arm of ``truth``
+    (default: the Table 2 truth file), stopped however the block ends. ``ports``: on those of
+    an earlier emulator, stopped (the same lab address, another arm behind it)."""
     # stderr to a file, not a pipe: nobody reads it while the emulator runs, and a full pipe
     # would block it.
     state.mkdir(parents=True, exist_ok=True)
     log = state / "emulator.log"
+    can, tracker, kni_at = 0, 0, 0
+    if ports is not None:
+        can, tracker, kni_at = ports.can_port, ports.tracker_port, ports.kni_port or 0
     with log.open("w", encoding="utf-8") as stderr:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "katanad", "emulate", "--truth", str(TRUTH), "--can-port", "0",
-             "--tracker-port", "0", "--speed", "0", "--state", str(state)]
-            + (["--kni-port", "0"] if kni else []),
+            [sys.executable, "-m", "katanad", "emulate", "--truth", str(truth or TRUTH), "--can-port", str(can),
+             "--tracker-port", str(tracker), "--speed", "0", "--state", str(state)]
+            + (["--kni-port", str(kni_at)] if kni else []),
             stdout=subprocess.PIPE, stderr=stderr, text=True,
         )  # fmt: skip
     try:

@@ -177,16 +177,20 @@ def start_emulators(plan: Plan) -> Iterator[Emulators]:
         TrackerEmulatorConfig,
         frame_rate_for,
     )
-    from katanad.emulation.physics import TruthPhysics
+    from katanad.emulation.physics import TruthPhysics, watching
     from katanad.emulation.truth import emulator_truth
 
     bus = plan.bus
     channel = f"katanad-{uuid.uuid4().hex[:8]}"
-    physics = TruthPhysics(emulator_truth(bus.truth))
-    config = TrackerEmulatorConfig(
-        rate_hz=frame_rate_for(bus.speed),
-        geometry=marker_geometry(plan),
-        base=base_transform(plan),
+    truth = emulator_truth(bus.truth)
+    physics = TruthPhysics(truth)
+    config = watching(
+        truth,
+        TrackerEmulatorConfig(
+            rate_hz=frame_rate_for(bus.speed),
+            geometry=marker_geometry(plan),
+            base=base_transform(plan),
+        ),
     )
     with (
         ArmEmulator(channel, physics, speed=bus.speed) as arm,

@@ -7,6 +7,7 @@ from types import ModuleType
 from katanad.cli import (
     abort,
     calibrate,
+    check,
     emulate,
     export,
     influence,
@@ -21,4 +22,4 @@ from katanad.cli import (
 )
 
 ALL: list[ModuleType] = [run_campaign, calibrate, emulate, export, influence, params, poses, watch]
-ALL += [serve, abort, urdf, kni_config, iso9283]
+ALL += [serve, abort, urdf, kni_config, iso9283, check]

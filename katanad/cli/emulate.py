@@ -21,7 +21,7 @@ from katanad.drivers.emulator.arm import ArmEmulator
 from katanad.drivers.emulator.kni_server import KniServer
 from katanad.drivers.emulator.socketcand import SocketcandServer
 from katanad.drivers.emulator.tracker import TrackerEmulator, TrackerEmulatorConfig, frame_rate_for
-from katanad.emulation.physics import TruthPhysics
+from katanad.emulation.physics import TruthPhysics, watching
 from katanad.emulation.truth import emulator_truth
 from katanad.errors import EXIT_OK, FaultError, InputError
 
@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise FaultError(f"cannot listen on 127.0.0.1:{args.can_port}: {exc}") from exc
         try:  # the tracker sees the arm's true tool pose, which never goes over the bus
-            config = TrackerEmulatorConfig(rate_hz=frame_rate_for(args.speed))
+            config = watching(truth, TrackerEmulatorConfig(rate_hz=frame_rate_for(args.speed)))
             tracker = stack.enter_context(TrackerEmulator(arm, config, port=args.tracker_port))
         except OSError as exc:
             raise FaultError(f"cannot listen on 127.0.0.1:{args.tracker_port}: {exc}") from exc

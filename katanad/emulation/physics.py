@@ -10,12 +10,13 @@ its tool pose from :func:`model_pose_source`.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from katanad.arm.coding import (
     SOFT_LIMITS_COUNTS,
+    STOCK_LIMITS_DEG,
     counts_to_model,
     link_records,
     model_directions,
@@ -23,10 +24,37 @@ from katanad.arm.coding import (
 )
 from katanad.drivers.arrays import IntArray
 from katanad.drivers.emulator.pose_source import JointPoseSource, ToolPose
-from katanad.emulation.truth import Truth
+from katanad.drivers.emulator.tracker import TrackerEmulatorConfig
+from katanad.drivers.katana.encoding import ENCODER_OFFSET
+from katanad.emulation.truth import Truth, Wiring
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.gravity import gravity_torques
 from katanad.kinematics.model import N_JOINTS, NOMINAL, FloatArray
+
+#: Where each joint's encoder counts from: its mechanical stop, in model angles.
+_STOPS_DEG = counts_to_model(ENCODER_OFFSET)
+
+
+def wired(q_deg: FloatArray, wiring: Wiring) -> FloatArray:
+    """The joints' real angles of the motor angles ``q_deg`` (model degrees) on an arm wired
+    as ``wiring`` says: the encoder scale about the mechanical stop the encoder counts from, a
+    reversed joint turned the other way about the middle of its range (so it stays inside it),
+    the zero offset added."""
+    if wiring.sound:
+        return q_deg
+    q = _STOPS_DEG + wiring.encoder_scale * (np.asarray(q_deg, dtype=float) - _STOPS_DEG)
+    for joint in wiring.reversed:
+        j = joint - 1
+        q[..., j] = STOCK_LIMITS_DEG[j].sum() - q[..., j]
+    out: FloatArray = q + wiring.zero_offset_deg
+    return out
+
+
+def watching(truth: Truth, config: TrackerEmulatorConfig) -> TrackerEmulatorConfig:
+    """The tracker emulator's ``config`` with what ``truth`` says of the tracker (its noise)."""
+    if truth.tracker_noise_mm is None:
+        return config
+    return replace(config, noise_sigma_mm=truth.tracker_noise_mm)
 
 
 def model_pose(params: FloatArray) -> Callable[[FloatArray], ToolPose]:
@@ -82,8 +110,8 @@ class TruthPhysics:
         The torque is evaluated at the motor angles (``katanad.kinematics.gravity``): the
         first-order model the identification uses too, so that truth and model can agree
         exactly; the deflection is a small angle (hundredths of a degree)."""
-        motor = counts_to_model(counts)
         truth = self.truth
+        motor = wired(counts_to_model(counts), truth.wiring)
         q = motor
         if truth.backlash:
             q = q - 0.5 * truth.backlash_deg * model_directions(directions)

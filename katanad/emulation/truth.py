@@ -30,9 +30,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from katanad.errors import InputError
+from katanad.interchange.yaml_input import read_yaml
 from katanad.kinematics.gravity import (
     DOWN,
     KATANA_450_LINKS,
@@ -64,6 +64,24 @@ LINK_SETS: Mapping[str, tuple[PointMass, ...]] = {
 
 
 @dataclass(frozen=True)
+class Wiring:
+    """How an arm can be miswired, as a commissioning check must find it: a joint whose motor
+    turns it the other way (``reversed``, joints 1..5), a wrong encoder scale or gear (the joint
+    turns ``encoder_scale`` times the angle its encoder reports, counted from its mechanical
+    stop), and a joint zero ``zero_offset_deg`` off. All off: a sound arm."""
+
+    reversed: tuple[int, ...] = ()
+    encoder_scale: FloatArray = field(default_factory=lambda: np.ones(N_JOINTS))
+    zero_offset_deg: FloatArray = field(default_factory=_zeros)
+
+    @property
+    def sound(self) -> bool:
+        return not self.reversed and bool(
+            np.all(self.encoder_scale == 1.0) and not np.any(self.zero_offset_deg)
+        )
+
+
+@dataclass(frozen=True)
 class Truth:
     """What the emulated arm really is. ``params`` is the full 23-vector."""
 
@@ -79,6 +97,9 @@ class Truth:
     link_masses: tuple[PointMass, ...] = KATANA_450_LINKS  # the arm's own, besides the tool
     tool_offset_mm: FloatArray = field(default_factory=lambda: np.zeros(3))  # in the tool frame
     gravity: Vector3 = DOWN  # base frame, unit
+    wiring: Wiring = field(default_factory=Wiring)
+    #: The tracker's noise (mm, per coordinate of each marker); None: the emulator's default.
+    tracker_noise_mm: float | None = None
 
     @functools.cached_property
     def gravity_loads(self) -> Loads:
@@ -105,13 +126,33 @@ def _link_set(section: Mapping[str, Any], where: str) -> tuple[PointMass, ...]:
     return LINK_SETS[name]
 
 
+def _wiring(section: Mapping[str, Any], where: str) -> Wiring:
+    reversed_joints = section.get("reversed", [])
+    if not isinstance(reversed_joints, list) or not all(
+        isinstance(j, int) and 1 <= j <= N_JOINTS for j in reversed_joints
+    ):
+        raise InputError(f"{where}: reversed must list joints 1..{N_JOINTS}")
+    scale = _joint_vector(
+        {"encoder_scale": [1.0] * N_JOINTS} | dict(section), "encoder_scale", where
+    )
+    if not np.all((scale > 0.5) & (scale < 2.0)):
+        raise InputError(f"{where}: encoder_scale must lie between 0.5 and 2")
+    return Wiring(tuple(reversed_joints), scale, _joint_vector(section, "zero_offset_deg", where))
+
+
+def _noise(section: Mapping[str, Any], where: str) -> float | None:
+    if "noise_mm" not in section:
+        return None
+    noise = section["noise_mm"]
+    if not isinstance(noise, int | float) or not 0.0 <= noise <= 10.0:
+        raise InputError(f"{where}: noise_mm must be a number of mm in [0, 10]")
+    return float(noise)
+
+
 def load_truth(path: str | Path) -> Truth:
     """Read a truth file; errors name the file and the key."""
     where = str(path)
-    try:
-        doc = yaml.safe_load(Path(path).read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise InputError(f"{where}: cannot read truth file: {exc}") from exc
+    doc = read_yaml(Path(path))  # as every YAML katanad reads: bounded, no repeated keys
     if not isinstance(doc, dict):
         raise InputError(f"{where}: expected a mapping at the top level")
     backlash = doc.get("backlash") or {}
@@ -133,6 +174,8 @@ def load_truth(path: str | Path) -> Truth:
             link_masses=_link_set(deflection, f"{where}: deflection"),
             tool_offset_mm=_joint_vector(deflection, "tool_offset_mm", f"{where}: deflection", 3),
             gravity=gravity_direction(deflection.get("gravity", DOWN), "deflection: gravity"),
+            wiring=_wiring(doc.get("wiring") or {}, f"{where}: wiring"),
+            tracker_noise_mm=_noise(doc.get("tracker") or {}, f"{where}: tracker"),
         )
         _ = truth.gravity_loads  # a negative or non-finite tool mass is refused here
         return truth

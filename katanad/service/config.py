@@ -15,6 +15,7 @@ from typing import Any
 from katanad import plan as plans
 from katanad.interchange.yaml_input import read_yaml
 from katanad.plan import BusPlan, Plan, TrackerPlan, ZenohPlan
+from katanad.plan_rules import check_bus
 from katanad.settings import (
     Key,
     Section,
@@ -136,7 +137,7 @@ def validate(doc: Any, where: str = "service config") -> ServiceConfig:
     """Check a loaded YAML document against ``SCHEMA``; every key gets a value."""
     checked = check_sections(SCHEMA, doc, where)
     config = ServiceConfig(robot=checked[""]["robot"], **typed_sections(checked, SECTIONS))
-    plans.check_bus(config.bus, where)
+    check_bus(config.bus, where)
     return config
 
 

@@ -1,0 +1,270 @@
+"""``katanad check``: a few minutes that prove the arm, the tracker and the model agree before a
+campaign spends hours on them. It writes nothing to the arm.
+
+At the start pose (``check.start_deg``, else the planned pose nearest the middle of the plan's
+pose set, with room for the steps) the tracker is watched standing still (its noise and how many
+frames see the target); then each joint alone goes -step, +step and back, every stop measured as
+a campaign measures a pose, in the tracker's own frame. ``katanad.calibration.check`` judges the
+points. ``check.json`` keeps every figure, ``check.md`` the verdict a person reads in seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from katanad.calibration.check import (
+    CheckAnalysis,
+    CheckLimits,
+    JointFinding,
+    analyse,
+    tracker_problems,
+)
+from katanad.campaign.hardware import Hardware, move_to_pose, settle
+from katanad.campaign.poses import plan_poses
+from katanad.campaign.stop import StopRequested
+from katanad.drivers.tracker import IDENTITY_BASE
+from katanad.drivers.tracker.sampling import collect_frames, sample_pose
+from katanad.errors import InputError
+from katanad.kinematics.model import N_JOINTS, FloatArray, within_limits
+from katanad.plan import Plan
+from katanad.poses.iso9283 import first_outside
+
+#: Told what the check is doing: its step, the number of steps, and a word for it.
+CheckProgress = Callable[[int, int, str], None]
+
+
+def _quiet(done: int, total: int, what: str) -> None:
+    pass
+
+
+@dataclass(frozen=True)
+class CheckStops:
+    """The stops of the check (N, 5, model degrees) and which joint each moved from the start:
+    -j for the -step of joint j, +j for its +step, 0 at the start and each return to it."""
+
+    q_deg: FloatArray
+    moved: FloatArray
+
+
+def check_stops(start_deg: FloatArray, step_deg: float) -> CheckStops:
+    """The start, then per joint its -step, its +step and the start again (1 + 3 x 5 stops)."""
+    start = np.asarray(start_deg, dtype=float)
+    rows, moved = [start], [0]
+    for j in range(N_JOINTS):
+        for sign in (-1.0, 1.0):
+            stop = start.copy()
+            stop[j] += sign * step_deg
+            rows.append(stop)
+            moved.append(int(sign) * (j + 1))
+        rows.append(start)
+        moved.append(0)
+    return CheckStops(np.array(rows), np.array(moved))
+
+
+def start_pose(plan: Plan, limits_deg: FloatArray) -> FloatArray:
+    """Where the check starts: ``check.start_deg``, or the planned pose nearest the per-joint
+    median of the plan's pose set whose every stop stays inside the limits less the margin and
+    above the table. InputError naming the key if none does."""
+    workspace = plan.poses.workspace(limits_deg)
+    step = plan.check.step_deg
+
+    def fits(start: FloatArray) -> bool:
+        stops = check_stops(start, step).q_deg
+        return bool(
+            within_limits(stops, limits_deg, workspace.joint_margin_deg).all()
+            and first_outside(stops, workspace) is None
+        )
+
+    if plan.check.start_deg is not None:
+        start = np.array(plan.check.start_deg)
+        if not fits(start):
+            raise InputError(
+                f"check.start_deg: {list(plan.check.start_deg)} leaves no room for check.step_deg "
+                f"{step:g} inside the joint limits less poses.joint_margin_deg and above the table"
+            )
+        return start
+    planned = plan_poses(plan, limits_deg).q_deg
+    order = np.argsort(np.linalg.norm(planned - np.median(planned, axis=0), axis=1))
+    for i in order:
+        if fits(planned[i]):
+            return np.array(planned[i])
+    raise InputError(
+        f"check: no planned pose leaves room for check.step_deg {step:g} inside the joint limits; "
+        "set check.start_deg or a smaller step"
+    )
+
+
+@dataclass(frozen=True)
+class CheckRun:
+    """What the check measured and found."""
+
+    stops: CheckStops
+    read_deg: FloatArray  # (N, 5): the encoders' model angles at each stop
+    tracker_mm: FloatArray  # (N, 3): the tool at each stop, in the tracker's frame
+    visible: float  # of the frames at standstill, the fraction that saw the target
+    noise_mm: FloatArray  # (3,) per axis at standstill
+    #: None where the tracker failed at standstill and the joints were not moved.
+    analysis: CheckAnalysis | None
+    tracker_problems: tuple[str, ...] = ()
+
+    @property
+    def passed(self) -> bool:
+        return not self.tracker_problems and self.analysis is not None and self.analysis.passed
+
+
+def limits_of(plan: Plan) -> CheckLimits:
+    c = plan.check
+    return CheckLimits(
+        ratio_tolerance=c.ratio_tolerance,
+        tool_tolerance_mm=c.tool_tolerance_mm,
+        registration_limit_mm=c.registration_limit_mm,
+        noise_limit_mm=c.noise_limit_mm,
+    )
+
+
+def run_check(
+    hw: Hardware,
+    plan: Plan,
+    stop: threading.Event | None = None,
+    progress: CheckProgress = _quiet,
+) -> CheckRun:
+    """Measure the check's stops on the connected arm (homed) and judge them."""
+    limits = hw.arm.joint_limits_deg
+    stops = check_stops(start_pose(plan, limits), plan.check.step_deg)
+    total = len(stops.q_deg) + 1
+    cancelled = None if stop is None else stop.is_set
+    move_to_pose(hw.arm, stops.q_deg[0], plan)
+    settle(hw.arm, plan, stop)
+    progress(0, total, "watching the tracker at standstill")
+    frames = collect_frames(hw.tracker, plan.check.noise_frames, 30.0, cancelled)
+    if stop is not None and stop.is_set():
+        raise StopRequested
+    seen = np.array([f.position for f in frames if f.valid]).reshape(-1, 3)
+    noise = seen.std(axis=0, ddof=1) if len(seen) > 1 else np.full(3, np.nan)
+    visible = len(seen) / max(len(frames), 1)
+    reasons = Counter(f.reason for f in frames if not f.valid).most_common(1)
+    rejected = reasons[0][0] if reasons else ""
+    bad_tracker = tracker_problems(noise, visible, limits_of(plan), rejected)
+    if bad_tracker:
+        empty = np.zeros((0, N_JOINTS))
+        return CheckRun(stops, empty, np.zeros((0, 3)), visible, noise, None, tuple(bad_tracker))
+    read, tracker = [], []
+    criteria = plan.sampling.criteria()
+    for k, q in enumerate(stops.q_deg, start=1):
+        joint = int(abs(stops.moved[k - 1]))
+        progress(k, total, f"joint {joint}" if joint else "start pose")
+        move_to_pose(hw.arm, q, plan)
+        state = settle(hw.arm, plan, stop)
+        sample = sample_pose(hw.tracker, IDENTITY_BASE, criteria, cancelled)
+        if stop is not None and stop.is_set():
+            raise StopRequested
+        read.append(state.q_deg)
+        tracker.append(sample.position)
+    read_deg, tracker_mm = np.array(read), np.array(tracker)
+    analysis = analyse(
+        read_deg, tracker_mm, stops.moved, plan.check.step_deg, noise, limits_of(plan)
+    )
+    return CheckRun(stops, read_deg, tracker_mm, visible, noise, analysis)
+
+
+def _joint_json(j: JointFinding) -> dict[str, Any]:
+    return {
+        "angle_deg": j.angle_deg,
+        "scale": j.scale,
+        "zero_deg": j.zero_deg,
+        "problems": list(j.problems),
+    }
+
+
+def check_document(run: CheckRun, plan: Plan) -> dict[str, Any]:
+    """``check.json``: every figure of the check."""
+    a = run.analysis
+
+    def registration(r: Any) -> dict[str, Any]:
+        return {
+            "rotation": r.rotation.tolist(),
+            "translation_mm": r.translation.tolist(),
+            "residual_rms_mm": r.residual_rms_mm,
+            "residual_max_mm": r.residual_max_mm,
+        }
+
+    doc: dict[str, Any] = {
+        "passed": run.passed,
+        "problems": [*run.tracker_problems, *(a.problems if a else ())],
+        "step_deg": plan.check.step_deg,
+        "limits": limits_of(plan).__dict__,
+        "tracker": {"noise_mm": run.noise_mm.tolist(), "visible": run.visible},
+    }
+    if a is None:
+        return doc
+    return doc | {
+        "registration": {"nominal": registration(a.nominal), "fitted": registration(a.fitted)},
+        "tool_length_mm": a.tool_length_mm,
+        "joints": {str(j.joint): _joint_json(j) for j in a.joints},
+        "stops": [
+            {
+                "moved": int(m),
+                "commanded_deg": c.tolist(),
+                "read_deg": r.tolist(),
+                "tracker_mm": t.tolist(),
+            }
+            for m, c, r, t in zip(
+                run.stops.moved, run.stops.q_deg, run.read_deg, run.tracker_mm, strict=True
+            )
+        ],
+    }
+
+
+def check_text(run: CheckRun) -> str:
+    """``check.md``: the verdict, a table a person reads in ten seconds, each failure's cause."""
+    a = run.analysis
+    lines = [f"# Arm check: {'PASSED' if run.passed else 'FAILED'}", ""]
+    noise = (
+        f"noise {', '.join(f'{v:.4f}' for v in run.noise_mm)} mm (x, y, z)"
+        if np.all(np.isfinite(run.noise_mm))
+        else "noise not measurable"
+    )
+    tracker = (
+        f"- tracker at standstill: {noise}, the target seen in {run.visible:.0%} of the frames"
+    )
+    if a is None:
+        lines += [tracker, "", "The joints were not moved: the tracker cannot measure them.", ""]
+        lines += ["## Problems", "", *(f"- {p}" for p in run.tracker_problems)]
+        return "\n".join(lines) + "\n"
+    lines += [
+        "| joint | motion vs model | turns per commanded deg | fitted zero | verdict |",
+        "|---|---:|---:|---:|---|",
+    ]
+    for j in a.joints:
+        zero = "held by the placement" if j.zero_deg is None else f"{j.zero_deg:+.3f} deg"
+        verdict = "; ".join(j.problems) or "ok"
+        lines.append(f"| {j.joint} | {j.angle_deg:.1f} deg | {j.scale:.4f} | {zero} | {verdict} |")
+    tool = "not fitted" if a.tool_length_mm is None else f"{a.tool_length_mm:.2f} mm"
+    lines += [
+        "",
+        tracker,
+        f"- registration: {a.fitted.residual_rms_mm:.3f} mm RMS, {a.fitted.residual_max_mm:.3f} "
+        f"mm max with the fitted zeros ({a.nominal.residual_rms_mm:.3f} mm with the nominal "
+        f"model, which places the base's origin at {np.round(a.nominal.translation, 2).tolist()} "
+        "mm in the tracker's frame)",
+        f"- tool point: {tool} from the wrist",
+    ]
+    if a.problems:
+        lines += ["", "## Problems", "", *(f"- {p}" for p in a.problems)]
+    return "\n".join(lines) + "\n"
+
+
+def write_check(directory: Path, run: CheckRun, plan: Plan) -> None:
+    """``check.json`` and ``check.md`` in ``directory``."""
+    (directory / "check.json").write_text(
+        json.dumps(check_document(run, plan), indent=1) + "\n", encoding="utf-8"
+    )
+    (directory / "check.md").write_text(check_text(run), encoding="utf-8")

@@ -1,0 +1,149 @@
+"""``katanad check`` (issue 25): a sound arm passes, a miswired one is refused naming the joint
+and the cause, through the real CLI against the in-process emulator and against ``katanad
+emulate`` over CANopen and over KNI; and the defaults' reasons, measured."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+from cli import run_katanad
+from emulator_process import emulator_process
+
+from katanad.calibration.check import CheckLimits, analyse
+from katanad.campaign.check import check_stops
+from katanad.drivers.tracker import PAPER_BASE
+from katanad.kinematics.forward import forward_kinematics
+from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
+from katanad.protocols.katana450 import KNI_CONFIG
+
+START = np.array([10.0, 60.0, -40.0, -60.0, -30.0])
+
+
+def _truth(tmp_path: Path, name: str, **sections: Any) -> Path:
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump({"name": name, "serial": 450001, **sections}))
+    return path
+
+
+#: A given start pose and fewer standstill frames: the check without the pose planning that
+#: finds its default start (``test_a_sound_arm_passes...`` runs that).
+QUICK = {"start_deg": START.tolist(), "noise_frames": 30}
+
+
+def _in_process_plan(tmp_path: Path, truth: Path, check: dict[str, Any] | None = None) -> Path:
+    doc = {
+        "robot": "katana-check",
+        "bus": {"kind": "emulator", "truth": str(truth), "speed": 0},
+        "motion": {"settle_s": 0},
+        "poses": {"count": 30, "seed": 3},
+        "check": QUICK if check is None else check,
+        "zenoh": {"enabled": False},
+    }
+    path = tmp_path / "plan.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def _check(plan: Path, out: Path) -> tuple[int, dict[str, Any], str]:
+    done = run_katanad("check", str(plan), "--out", str(out))
+    assert "Traceback" not in done.stderr, done.stderr
+    report = json.loads((out / "check.json").read_text()) if (out / "check.json").exists() else {}
+    return done.returncode, report, done.stdout + done.stderr
+
+
+def test_a_table2_arm_fits_its_ratios_well_inside_the_tolerance_and_the_noise_adds_nothing() -> (
+    None
+):
+    """Why ``check.ratio_tolerance`` is 0.02: on a Table 2 arm, with the tracker's noise (0.01 mm
+    per coordinate), every joint's fitted scale is 1 within 0.5 % (the geometry errors the check
+    does not fit land partly in the scales)."""
+    stops = check_stops(START, 5.0)
+    truth = parameters_from_mapping(PAPER_TABLE2)
+    rng = np.random.default_rng(25)
+    seen = forward_kinematics(stops.q_deg, truth).position + rng.normal(0, 0.01, (16, 3))
+    analysis = analyse(stops.q_deg, seen, stops.moved, 5.0, np.full(3, 0.01))
+    assert analysis.passed, analysis
+    scales = np.array([j.scale for j in analysis.joints])
+    assert np.abs(scales - 1.0).max() < 0.005 <= CheckLimits().ratio_tolerance / 4
+    assert max(j.angle_deg for j in analysis.joints) < 1.0
+    assert analysis.fitted.residual_rms_mm < 0.05
+
+
+def test_a_sound_arm_passes_and_the_registration_finds_the_tracker(tmp_path: Path) -> None:
+    for name, params in (("nominal", {}), ("table2", PAPER_TABLE2)):
+        truth = _truth(tmp_path, name, parameters=dict(params))
+        plan = _in_process_plan(tmp_path, truth, check={})  # the default start pose
+        code, report, text = _check(plan, tmp_path / name)
+        assert code == 0, text
+        assert report["passed"] and "Arm check: PASSED" in text
+        placement = report["registration"]["nominal"]
+        # The emulator's tracker stands where the plan's default placement says (PAPER_BASE).
+        np.testing.assert_allclose(placement["translation_mm"], PAPER_BASE.translation, atol=1.0)
+        rotation = np.array(placement["rotation"]) @ PAPER_BASE.rotation.T
+        turn = np.degrees(np.arccos(np.clip((np.trace(rotation) - 1) / 2, -1, 1)))
+        assert turn < 0.1
+
+
+@pytest.mark.parametrize(
+    ("name", "sections", "expected"),
+    [
+        ("reversed", {"wiring": {"reversed": [4]}}, "| 4 | 1"),  # joint 4's row, ~170 deg
+        ("zero", {"wiring": {"zero_offset_deg": [0, 22, 0, 0, 0]}}, "its zero is +2"),
+        ("scale", {"wiring": {"encoder_scale": [1, 1, 1.05, 1, 1]}}, "turns 1.05"),
+        ("noise", {"tracker": {"noise_mm": 0.5}}, "the tracker saw the target in"),
+        ("tool", {"parameters": {"d6": 230.0}}, "the plan's tool 200 mm (more than 10 mm off)"),
+    ],
+)
+def test_a_miswired_arm_is_refused_naming_the_joint_and_the_cause(
+    tmp_path: Path, name: str, sections: dict[str, Any], expected: str
+) -> None:
+    plan = _in_process_plan(tmp_path, _truth(tmp_path, name, **sections))
+    code, report, text = _check(plan, tmp_path / "out")
+    assert code == 1, text
+    assert not report["passed"] and "Arm check: FAILED" in text
+    md = (tmp_path / "out" / "check.md").read_text()
+    assert expected in md, md
+    faulty = {"reversed": "4", "zero": "2", "scale": "3"}.get(name)
+    if faulty is not None:  # that joint, and only its cause
+        assert report["joints"][faulty]["problems"], report["joints"]
+        cause = {"reversed": "wrong way", "zero": "zero", "scale": "encoder scale"}[name]
+        assert cause in report["joints"][faulty]["problems"][0]
+    if name == "noise":
+        assert "joints" not in report  # the joints were not moved
+    if name == "tool":
+        assert report["tool_length_mm"] == pytest.approx(230.0, abs=1.0)
+
+
+@pytest.mark.parametrize("kni", [False, True], ids=["canopen", "kni"])
+def test_katanad_emulate_on_either_bus_passes_sound_and_refuses_a_reversed_joint(
+    tmp_path: Path, kni: bool
+) -> None:
+    for name, sections, code_expected in (
+        ("sound", {"parameters": dict(PAPER_TABLE2)}, 0),
+        ("reversed", {"wiring": {"reversed": [4]}}, 1),
+    ):
+        truth = _truth(tmp_path, name, **sections)
+        with emulator_process(tmp_path / f"arm-{name}", kni=kni, truth=truth) as emulator:
+            hardware = emulator.hardware()
+            if kni:
+                shutil.copyfile(KNI_CONFIG, tmp_path / "arm.cfg")
+                hardware["bus"] = {
+                    "kind": "kni",
+                    "host": "127.0.0.1",
+                    "port": emulator.kni_port,
+                    "config": str(tmp_path / "arm.cfg"),
+                }
+            doc = {"robot": f"katana-check-{name}", **hardware, "motion": {"settle_s": 0}}
+            doc |= {"check": QUICK, "zenoh": {"enabled": False}}
+            plan = tmp_path / f"plan-{name}.yaml"
+            plan.write_text(yaml.safe_dump(doc))
+            code, report, text = _check(plan, tmp_path / f"out-{name}")
+        assert code == code_expected, text
+        if code_expected:
+            assert "wrong way" in report["joints"]["4"]["problems"][0]
