@@ -103,7 +103,11 @@ def core_cases() -> list[Case]:
             lambda: sequence_poses(cube_poses(STOCK_WORKSPACE, 118, seed=1).q_deg, MOTION),
             "-",
         ),
-        ("largest ISO 9283 cube (uncached)", lambda: largest_cube.__wrapped__(STOCK_WORKSPACE), "-"),
+        (
+            "largest ISO 9283 cube (uncached)",
+            lambda: largest_cube.__wrapped__(STOCK_WORKSPACE),
+            "-",
+        ),
     ]
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -114,6 +115,7 @@ class CheckRun:
     #: None where the tracker failed at standstill and the joints were not moved.
     analysis: CheckAnalysis | None
     tracker_problems: tuple[str, ...] = ()
+    duration_s: float = 0.0  # from the first move to the last measurement
 
     @property
     def passed(self) -> bool:
@@ -139,6 +141,7 @@ def run_check(
     """Measure the check's stops on the connected arm (homed) and judge them."""
     limits = hw.arm.joint_limits_deg
     stops = check_stops(start_pose(plan, limits), plan.check.step_deg)
+    began = time.monotonic()
     total = len(stops.q_deg) + 1
     cancelled = None if stop is None else stop.is_set
     move_to_pose(hw.arm, stops.q_deg[0], plan)
@@ -155,7 +158,10 @@ def run_check(
     bad_tracker = tracker_problems(noise, visible, limits_of(plan), rejected)
     if bad_tracker:
         empty = np.zeros((0, N_JOINTS))
-        return CheckRun(stops, empty, np.zeros((0, 3)), visible, noise, None, tuple(bad_tracker))
+        elapsed = time.monotonic() - began
+        return CheckRun(
+            stops, empty, np.zeros((0, 3)), visible, noise, None, tuple(bad_tracker), elapsed
+        )
     read, tracker = [], []
     criteria = plan.sampling.criteria()
     for k, q in enumerate(stops.q_deg, start=1):
@@ -172,7 +178,8 @@ def run_check(
     analysis = analyse(
         read_deg, tracker_mm, stops.moved, plan.check.step_deg, noise, limits_of(plan)
     )
-    return CheckRun(stops, read_deg, tracker_mm, visible, noise, analysis)
+    elapsed = time.monotonic() - began
+    return CheckRun(stops, read_deg, tracker_mm, visible, noise, analysis, (), elapsed)
 
 
 def _joint_json(j: JointFinding) -> dict[str, Any]:
@@ -200,6 +207,7 @@ def check_document(run: CheckRun, plan: Plan) -> dict[str, Any]:
         "passed": run.passed,
         "problems": [*run.tracker_problems, *(a.problems if a else ())],
         "step_deg": plan.check.step_deg,
+        "duration_s": run.duration_s,
         "limits": limits_of(plan).__dict__,
         "tracker": {"noise_mm": run.noise_mm.tolist(), "visible": run.visible},
     }
@@ -226,7 +234,7 @@ def check_document(run: CheckRun, plan: Plan) -> dict[str, Any]:
 def check_text(run: CheckRun) -> str:
     """``check.md``: the verdict, a table a person reads in ten seconds, each failure's cause."""
     a = run.analysis
-    lines = [f"# Arm check: {'PASSED' if run.passed else 'FAILED'}", ""]
+    lines = [f"# Arm check: {'PASSED' if run.passed else 'FAILED'} ({run.duration_s:.0f} s)", ""]
     noise = (
         f"noise {', '.join(f'{v:.4f}' for v in run.noise_mm)} mm (x, y, z)"
         if np.all(np.isfinite(run.noise_mm))
