@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP     := $(VENV)/.installed
 DEV_STAMP := $(VENV)/.installed-dev
 
-.PHONY: demo reproduce test lint bench clean
+.PHONY: demo reproduce test check lint bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -42,6 +42,11 @@ $(AJV): tests/ajv/package.json tests/ajv/package-lock.json
 test: lint $(AJV)
 	$(BIN)/python -m compileall -q katanad drivers protocols
 	$(BIN)/python -m pytest -q -n auto
+
+# The edit-run loop: lint, types, and the tests that took under a second when last run (each
+# run records every test's time in .pytest-durations.json; before any run, all of them).
+check: lint $(AJV)
+	$(BIN)/python -m pytest -q -n auto --quick
 
 # The benchmarks run in their own environment, with the peer libraries: pybotics 3 pins
 # numpy < 2 (so pip picks roboticstoolbox-python 1.4.x, whose pgraph-python allows it), which the

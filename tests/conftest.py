@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import tempfile
@@ -56,17 +57,53 @@ def simulated(table2_truth: FloatArray) -> tuple[Measurements, Measurements]:
     return calibration, validation
 
 
+#: Each test's last measured time (setup, call and teardown, s), kept by every run for
+#: ``--quick`` (``make check``): a file of this checkout's, never committed.
+DURATIONS = Path(__file__).resolve().parents[1] / ".pytest-durations.json"
+#: ``--quick`` leaves out the tests that took this long or longer when last run.
+QUICK_S = 1.0
+_measured: dict[str, float] = {}
+
+
 def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption(
         "--skip-soak", action="store_true", help="leave out the soak test (CI runs it)"
     )
+    parser.addoption(
+        "--quick",
+        action="store_true",
+        help=f"only the tests that took under {QUICK_S:g} s when last run (and new ones)",
+    )
+
+
+def _last_durations() -> dict[str, float]:
+    try:
+        loaded = json.loads(DURATIONS.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return {str(k): float(v) for k, v in loaded.items()} if isinstance(loaded, dict) else {}
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    kept = items
     if config.getoption("--skip-soak"):
-        kept = [item for item in items if item.get_closest_marker("soak") is None]
+        kept = [item for item in kept if item.get_closest_marker("soak") is None]
+    if config.getoption("--quick"):
+        last = _last_durations()
+        kept = [item for item in kept if last.get(item.nodeid, 0.0) < QUICK_S]
+    if len(kept) != len(items):
         config.hook.pytest_deselected(items=[item for item in items if item not in kept])
         items[:] = kept
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    # On the controller with pytest-xdist too: the workers' reports come back to it.
+    _measured[report.nodeid] = _measured.get(report.nodeid, 0.0) + report.duration
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    if _measured and not hasattr(session.config, "workerinput"):  # the controller writes
+        DURATIONS.write_text(json.dumps(_last_durations() | _measured, indent=0), "utf-8")
 
 
 # -- one `katanad serve` per service test module, and a Zenoh client session to it ----------------
