@@ -18,6 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from katanad.drivers.kni import config_file as kcfg
+from katanad.drivers.kni.config_band import PLAUSIBLE
 from katanad.drivers.kni.errors import KniConfigError
 from katanad.interchange.params import write_parameters
 from katanad.kinematics.model import INDEX, NOMINAL, PAPER_TABLE2, parameters_from_mapping
@@ -264,10 +265,14 @@ def test_a_second_section_of_the_same_name_is_not_read() -> None:
 
 def test_a_line_that_starts_with_the_key_is_read_first_as_kni_compares_prefixes() -> None:
     data = replace_line(
-        STOCK, mot(2), "[INIT]", "angleOffset", b'angleOffsetOld = "1.5";\nangleOffset = "124.25";'
+        STOCK,
+        mot(2),
+        "[INIT]",
+        "angleOffset",
+        b'angleOffsetOld = "120.5";\nangleOffset = "124.25";',
     )
-    assert kni_value(data, mot(2), "[INIT]", "angleOffset") == "1.5"
-    assert kcfg.parse_config(data, WHERE).motors[2].angle_offset_deg == 1.5
+    assert kni_value(data, mot(2), "[INIT]", "angleOffset") == "120.5"
+    assert kcfg.parse_config(data, WHERE).motors[2].angle_offset_deg == 120.5
 
 
 def test_an_indented_key_or_a_header_with_a_trailing_blank_is_not_kni_s() -> None:
@@ -326,13 +331,13 @@ def test_a_sub_section_present_only_in_a_later_motor_s_section_is_not_found() ->
 def test_a_crlf_file_reads_the_same_and_stays_crlf_when_rewritten() -> None:
     crlf = STOCK.replace(b"\n", b"\r\n")
     assert kcfg.parse_config(crlf, WHERE) == kcfg.parse_config(STOCK, WHERE)
-    rewritten = kcfg.rewrite_config(crlf, {1: 6.7, 3: -52.125}, {2: 139.5}, WHERE)
+    rewritten = kcfg.rewrite_config(crlf, {1: 6.7, 3: 52.125}, {2: 139.5}, WHERE)
     assert rewritten.count(b"\r\n") == rewritten.count(b"\n") == crlf.count(b"\n")
     assert rewritten.replace(b"\r\n", b"\n") == kcfg.rewrite_config(
-        STOCK, {1: 6.7, 3: -52.125}, {2: 139.5}, WHERE
+        STOCK, {1: 6.7, 3: 52.125}, {2: 139.5}, WHERE
     )
     config = kcfg.parse_config(rewritten, WHERE)
-    assert (config.motors[1].angle_offset_deg, config.motors[3].angle_offset_deg) == (6.7, -52.125)
+    assert (config.motors[1].angle_offset_deg, config.motors[3].angle_offset_deg) == (6.7, 52.125)
     assert config.segments_mm[1] == 139.5
 
 
@@ -347,7 +352,7 @@ def written_keys(
 
 
 def test_a_rewrite_changes_only_the_value_bytes_of_the_keys_written() -> None:
-    angles = {1: 6.651234567, 2: 124.0, 4: -63.5, 5: 8.5}  # joint 5: the same value
+    angles = {1: -3.25, 2: 124.651234567, 4: 63.75, 5: 8.5}  # joint 5: the same value
     segments = {1: 190.25, 3: 147.0000001}
     rewritten = kcfg.rewrite_config(STOCK, angles, segments, WHERE)
     keys = written_keys(angles, segments)
@@ -359,8 +364,8 @@ def test_a_rewrite_changes_only_the_value_bytes_of_the_keys_written() -> None:
         spliced = spliced[:start] + kni_value(rewritten, *key).encode() + spliced[end:]
     assert rewritten == spliced
     assert kni_value(rewritten, mot(5), "[INIT]", "angleOffset") == "8.5"  # text kept
-    assert kni_value(rewritten, mot(1), "[INIT]", "angleOffset") == "6.651234567"
-    assert kni_value(rewritten, mot(4), "[INIT]", "angleOffset") == "-63.5"
+    assert kni_value(rewritten, mot(2), "[INIT]", "angleOffset") == "124.651234567"
+    assert kni_value(rewritten, mot(1), "[INIT]", "angleOffset") == "-3.25"
     assert kni_value(rewritten, "[ENDEFFECTOR]", "[GENERAL]", "segment3") == "147.0000001"
 
 
@@ -375,16 +380,25 @@ def test_a_rewrite_of_the_values_the_file_holds_is_byte_identical() -> None:
     assert kcfg.rewrite_config(odd, {1: 6.65}, {4: 150.5}, WHERE) == odd
 
 
+def stock_segment(segment: int) -> float:
+    return kcfg.parse_config(STOCK, WHERE).segments_mm[segment - 1]
+
+
 @settings(max_examples=60, deadline=None)
 @given(
-    angles=st.dictionaries(
-        st.integers(1, 5), st.floats(-720, 720, allow_nan=False, allow_infinity=False)
-    ),
-    segments=st.dictionaries(st.integers(1, 4), st.floats(1e-6, 2000)),
+    # Anywhere in the plausibility band: the stock value +- 10 (deg, mm); segment4 up to 500 mm.
+    angle_steps=st.dictionaries(st.integers(1, 5), st.floats(-10, 10)),
+    segment_steps=st.dictionaries(st.integers(1, 3), st.floats(-10, 10)),
+    segment4=st.none() | st.floats(1e-6, 500),
 )
 def test_rewritten_values_read_back_and_the_independent_reader_agrees(
-    angles: dict[int, float], segments: dict[int, float]
+    angle_steps: dict[int, float], segment_steps: dict[int, float], segment4: float | None
 ) -> None:
+    band = PLAUSIBLE.joints
+    angles = {j: band[j].angle_offset_deg + step for j, step in angle_steps.items()}
+    segments = {s: stock_segment(s) + step for s, step in segment_steps.items()}
+    if segment4 is not None:
+        segments[4] = segment4
     rewritten = kcfg.rewrite_config(STOCK, angles, segments, WHERE)
     config = kcfg.parse_config(rewritten, WHERE)
     for joint, value in angles.items():
@@ -419,8 +433,18 @@ def test_rewritten_values_read_back_and_the_independent_reader_agrees(
 )
 def test_values_are_written_readably_and_never_as_minus_zero(value: float, text: str) -> None:
     assert kcfg.format_value(value) == text
-    rewritten = kcfg.rewrite_config(STOCK, {2: value}, {}, WHERE)
-    assert kni_value(rewritten, mot(2), "[INIT]", "angleOffset") == text
+    # Written into the joint whose plausibility band takes it (190 and -180 fit none).
+    joint = next(
+        (
+            j
+            for j, band in PLAUSIBLE.joints.items()
+            if abs(value - band.angle_offset_deg) <= band.angle_offset_band_deg
+        ),
+        None,
+    )
+    if joint is not None:
+        rewritten = kcfg.rewrite_config(STOCK, {joint: value}, {}, WHERE)
+        assert kni_value(rewritten, mot(joint), "[INIT]", "angleOffset") == text
 
 
 # -- refusals -------------------------------------------------------------------------------
@@ -533,6 +557,78 @@ BAD_VALUES = {
         b'segment1 = "-190";',
         '"-190": a segment length must be positive',
     ),
+    # The plausibility band (issue 27): values KNI reads, which no Katana 450 has.
+    "segment beyond any arm": (
+        "[ENDEFFECTOR]",
+        "[GENERAL]",
+        "segment1",
+        b'segment1 = "1e300";',
+        "\"1e300\" mm: a Katana 450's segment1 is 190 +- 10 mm (katanad's plausibility band)",
+    ),
+    "segment a unit slip": (
+        "[ENDEFFECTOR]",
+        "[GENERAL]",
+        "segment2",
+        b'segment2 = "1e-12";',
+        '"1e-12" mm: a Katana 450\'s segment2 is 139 +- 10 mm',
+    ),
+    "tool beyond any arm": (
+        "[ENDEFFECTOR]",
+        "[GENERAL]",
+        "segment4",
+        b'segment4 = "500.001";',
+        "a Katana 450 carries no tool longer than 500 mm",
+    ),
+    "angle offset beyond any zero": (
+        mot(2),
+        "[INIT]",
+        "angleOffset",
+        b'angleOffset = "1e308";',
+        "\"1e308\" deg: a Katana 450's joint 2's KNI angle at its stop (its zero, however "
+        "recalibrated) is 124.25 +- 10 deg",
+    ),
+    "angle offset just beyond the band": (
+        mot(4),
+        "[INIT]",
+        "angleOffset",
+        b'angleOffset = "73.51";',
+        "is 63.5 +- 10 deg",
+    ),
+    "no range": (
+        mot(1),
+        "[INIT]",
+        "angleRange",
+        b'angleRange = "0";',
+        '"0" deg: a Katana 450\'s joint 1 turns from stop to stop over 339 +- 5 deg',
+    ),
+    "range short of the far stop": (
+        mot(2),
+        "[INIT]",
+        "angleRange",
+        b'angleRange = "-120";',
+        "joint 2 turns from stop to stop over -132 +- 5 deg",
+    ),
+    "another gear": (
+        mot(5),
+        "[INIT]",
+        "encodersPerCycle",
+        b'encodersPerCycle = "1";',
+        "1 encoders per cycle: a Katana 450's joint 5 has 51200 (its encoder and gear ratio",
+    ),
+    "motor mounted the other way": (
+        mot(3),
+        "[INIT]",
+        "rotationDirection",
+        b'rotationDirection = "DIR_POSITIVE";',
+        '"DIR_POSITIVE": a Katana 450\'s joint 3 is DIR_NEGATIVE (how its motor is mounted',
+    ),
+    "calibration leaving the range": (
+        mot(1),
+        "[CALIBRATION]",
+        "encoderPositionAfter",
+        b'encoderPositionAfter = "31001";',
+        "31001 is outside the joint's encoder range -17213 .. 31000",
+    ),
 }
 
 
@@ -547,6 +643,38 @@ def test_a_bad_value_is_refused_naming_file_line_section_and_key(
     assert str(error).startswith(f"{WHERE}, line {number}: {section} {subsection} {key}: ")
     assert problem in str(error)
     assert (error.where, error.line, error.key) == (WHERE, number, key)
+
+
+def test_the_plausibility_band_takes_its_edges_and_the_stock_file() -> None:
+    band = PLAUSIBLE
+    config = kcfg.parse_config(STOCK, WHERE)
+    for joint, motor in config.motors.items():
+        stock = band.joints[joint]
+        assert (motor.encoders_per_cycle, motor.rotation_direction) == (
+            stock.encoders_per_cycle,
+            stock.rotation_direction,
+        )
+        assert (motor.angle_offset_deg, motor.angle_range_deg) == (
+            stock.angle_offset_deg,
+            stock.angle_range_deg,
+        )
+    assert config.segments_mm[:3] == band.segments_mm
+    edges = kcfg.rewrite_config(STOCK, {2: 134.25, 3: 42.7}, {1: 200.0, 2: 129.0, 4: 500.0}, WHERE)
+    assert kcfg.parse_config(edges, WHERE).segments_mm == (200.0, 129.0, 147.3, 500.0)
+    for joint, sign in ((1, 1), (2, -1)):
+        text = kni_value(STOCK, mot(joint), "[INIT]", "angleRange")
+        wider = float(text) + sign * 5  # the far stop 5 deg further out
+        data = replace_line(
+            STOCK, mot(joint), "[INIT]", "angleRange", f'angleRange = "{wider:g}";'.encode()
+        )
+        assert kcfg.parse_config(data, WHERE).motors[joint].angle_range_deg == wider
+
+
+def test_a_rewrite_refuses_to_write_a_value_outside_the_band() -> None:
+    with pytest.raises(KniConfigError, match=re.escape('angleOffset: "134.26" deg')):
+        kcfg.rewrite_config(STOCK, {2: 134.26}, {}, WHERE)
+    with pytest.raises(KniConfigError, match=re.escape('segment3: "157.31" mm')):
+        kcfg.rewrite_config(STOCK, {}, {3: 157.31}, WHERE)
 
 
 def test_a_missing_section_is_refused_where_kni_would_search_for_ever() -> None:

@@ -54,7 +54,8 @@ file on which KNI would hang, misread, or read another block's value, which KNI 
   joint's range outside KNI's signed 16-bit positions (the far end as KNI computes it:
   ``encoderOffset - rotationDirection * trunc(encodersPerCycle * angleRange / 360)``); an
   ``encodersPerCycle`` that is not positive (KNI divides by it; the sign is
-  ``rotationDirection``'s); a decimal beyond a double; a segment length that is not positive.
+  ``rotationDirection``'s); a decimal beyond a double; a segment length that is not positive;
+- values no Katana 450 can have (``config_band``), in every file read and every file written.
 
 KNI's motors are 0-based: ``[MOT[0]]`` .. ``[MOT[4]]`` are joints 1-5 and ``[MOT[5]]`` is the
 gripper, which katanad neither reads nor writes. Everything here is pure, on bytes.
@@ -68,6 +69,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 
+from .config_band import joint_problem, segment_problem
 from .errors import KniConfigError
 
 #: katanad's joints, each KNI motor ``[MOT[joint - 1]]``.
@@ -362,8 +364,11 @@ def _motor_init(reader: _Reader, joint: int) -> MotorInit:
             f"{per_cycle} encoders per cycle: they must be positive "
             "(KNI divides by them; the direction is rotationDirection's)",
         )
-    direction = reader.direction(reader.entry(section, INIT, "rotationDirection"))
-    angle_offset = reader.decimal(reader.entry(section, INIT, "angleOffset"))
+    _plausible(reader, joint, per_cycle_entry, per_cycle)
+    entry = reader.entry(section, INIT, "rotationDirection")
+    direction = int(_plausible(reader, joint, entry, reader.direction(entry)))
+    entry = reader.entry(section, INIT, "angleOffset")
+    angle_offset = _plausible(reader, joint, entry, reader.decimal(entry))
     range_entry = reader.entry(section, INIT, "angleRange")
     angle_range = reader.decimal(range_entry)
     motor = MotorInit(offset, per_cycle, angle_offset, angle_range, direction)
@@ -373,27 +378,37 @@ def _motor_init(reader: _Reader, joint: int) -> MotorInit:
             f"the joint's range ends at count {motor.far_end}, outside KNI's signed 16-bit "
             "positions",
         )
+    _plausible(reader, joint, range_entry, angle_range)
     return motor
+
+
+def _plausible(reader: _Reader, joint: int, entry: _Entry, value: float) -> float:
+    if problem := joint_problem(joint, entry.key, value, entry.shown()):
+        raise reader.error(entry, problem)
+    return value
 
 
 def _segment(reader: _Reader, segment: int) -> float:
     entry = reader.entry(ENDEFFECTOR, GENERAL, segment_key(segment))
     value = reader.decimal(entry)
-    if value <= 0:
-        raise reader.error(entry, f'"{entry.shown()}": a segment length must be positive')
+    if problem := segment_problem(segment, value, entry.shown()):
+        raise reader.error(entry, problem)
+    return value
+
+
+def _position_after(reader: _Reader, joint: int, motor: MotorInit) -> int:
+    """``encoderPositionAfter``, where calibration leaves the motor: inside the joint's range."""
+    entry = reader.entry(motor_section(joint), CALIBRATION, "encoderPositionAfter")
+    value = reader.integer(entry, POSITION_LIMITS, "KNI's signed 16-bit positions")
+    low, high = motor.encoder_range
+    if not low <= value <= high:
+        raise reader.error(entry, f"{value} is outside the joint's encoder range {low} .. {high}")
     return value
 
 
 def _parse(reader: _Reader) -> KniConfig:
     motors = {joint: _motor_init(reader, joint) for joint in JOINTS}
-    after = {
-        joint: reader.integer(
-            reader.entry(motor_section(joint), CALIBRATION, "encoderPositionAfter"),
-            POSITION_LIMITS,
-            "KNI's signed 16-bit positions",
-        )
-        for joint in JOINTS
-    }
+    after = {joint: _position_after(reader, joint, motors[joint]) for joint in JOINTS}
     s1, s2, s3, s4 = (_segment(reader, segment) for segment in SEGMENTS)
     return KniConfig(MappingProxyType(motors), MappingProxyType(after), (s1, s2, s3, s4))
 

@@ -12,6 +12,7 @@ from katanad.arm.interface import Arm
 from katanad.arm.kni_arm import JointMapping, KniArm
 from katanad.arm.kni_store import KniStore
 from katanad.drivers.katana.config import ArmSettings, BusConfig
+from katanad.drivers.kni.config_band import read_config_file
 from katanad.drivers.kni.link import SerialLine, TcpAddress, Where
 from katanad.errors import InputError
 from katanad.kinematics.model import FloatArray
@@ -67,8 +68,21 @@ def planned_joint_limits(bus: BusPlan) -> FloatArray:
     return STOCK_LIMITS_DEG
 
 
+def check_model_writable(bus: BusPlan) -> None:
+    """Refuse (``InputError``), before anything connects, a model write that could not happen:
+    a KNI arm's model goes into files (``KniStore.check_writable``: their directories, modes and
+    owners). A CANopen arm keeps its model in its nodes: nothing to try before connecting."""
+    if bus.config and (bus.kind == "kni" or (bus.kind == "emulator" and bus.emulate == "kni")):
+        _kni_store(bus).check_writable()
+
+
 def _kni_store(bus: BusPlan) -> KniStore:
-    return KniStore(Path(str(bus.config)), Path(bus.model) if bus.model else None)
+    config = Path(str(bus.config))
+    # Read once here, bounded, before the store reads it whole: a FIFO, a device (/dev/zero),
+    # a symlink loop or a 54 MB file named as bus.config is refused at once, naming the key
+    # (issue 27), not waited on, read until memory runs out, or reported as an internal error.
+    read_config_file(config, f"bus.config {config}")
+    return KniStore(config, Path(bus.model) if bus.model else None)
 
 
 def arm_for(bus: BusPlan, settings: ArmSettings) -> Arm:

@@ -8,8 +8,9 @@ import argparse
 from pathlib import Path
 
 from katanad.arm.ros_joints import arm_urdf
+from katanad.drivers.kni.config_band import read_config_file
 from katanad.errors import InputError
-from katanad.interchange.params import read_model_file
+from katanad.interchange.params import check_writable, read_model_file
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -26,6 +27,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     params, effects = read_model_file(args.parameters)
+    # The gate kni-config and write-back use: a URDF is how ROS and MoveIt move the arm, so a
+    # model no Katana 450 can have (a2: 1e308) must not become one (issue 27).
+    check_writable(params, str(args.parameters))
+    if args.kni_config is not None:  # bounded, before the store reads it whole (issue 27)
+        read_config_file(args.kni_config, f"--kni-config {args.kni_config}")
     text = arm_urdf(params, f"parameter file {args.parameters.resolve()}", args.kni_config)
     try:
         args.out.write_text(text, encoding="utf-8")

@@ -107,6 +107,8 @@ def abort_target(text: str) -> str:
         request = json.loads(text)
     except ValueError:
         raise InputError(f"abort: not JSON; {_ABORT_USAGE}") from None
+    except RecursionError:  # "[" * 100000: json nests by recursion (issue 27)
+        raise InputError(f"abort: nested too deep to be a request; {_ABORT_USAGE}") from None
     if not isinstance(request, dict):
         raise InputError(f"abort: expected a JSON object; {_ABORT_USAGE}")
     unknown = sorted(str(k) for k in request if k != "campaign_id")
