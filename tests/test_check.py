@@ -21,6 +21,7 @@ from katanad.drivers.tracker import PAPER_BASE
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import PAPER_TABLE2, parameters_from_mapping
 from katanad.protocols.katana450 import KNI_CONFIG
+from katanad.recording.reader import read_recording
 
 START = np.array([10.0, 60.0, -40.0, -60.0, -30.0])
 
@@ -61,8 +62,7 @@ def test_a_table2_arm_fits_its_ratios_well_inside_the_tolerance_and_the_noise_ad
     None
 ):
     """Why ``check.ratio_tolerance`` is 0.02: on a Table 2 arm, with the tracker's noise (0.01 mm
-    per coordinate), every joint's fitted scale is 1 within 0.5 % (the geometry errors the check
-    does not fit land partly in the scales)."""
+    per coordinate), every joint's measured scale is 1 within 0.5 %."""
     stops = check_stops(START, 5.0)
     truth = parameters_from_mapping(PAPER_TABLE2)
     rng = np.random.default_rng(25)
@@ -147,3 +147,34 @@ def test_katanad_emulate_on_either_bus_passes_sound_and_refuses_a_reversed_joint
         assert code == code_expected, text
         if code_expected:
             assert "wrong way" in report["joints"]["4"]["problems"][0]
+
+
+def test_a_campaign_on_a_miswired_arm_stops_after_the_check_with_nothing_measured(
+    tmp_path: Path,
+) -> None:
+    plan = _in_process_plan(tmp_path, _truth(tmp_path, "reversed", wiring={"reversed": [4]}))
+    done = run_katanad("run-campaign", str(plan), "--out", str(tmp_path / "c"))
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "the arm check failed: " in done.stderr and "joint 4 turns the wrong way" in done.stderr
+    assert "no pose was measured and nothing written" in done.stderr
+    assert "0/30 poses" in done.stdout and "written to the arm: no" in done.stdout
+    assert not json.loads((tmp_path / "c" / "check.json").read_text())["passed"]
+    recording = read_recording(*sorted((tmp_path / "c").glob("campaign-*.mcap")))
+    assert recording.pose_records() == []
+    assert [e["kind"] for e in recording.topic("/campaign/events")][-2:] == [
+        "check-failed",
+        "failed",
+    ]
+
+
+def test_skip_check_measures_without_it_and_says_so(tmp_path: Path) -> None:
+    plan = _in_process_plan(tmp_path, _truth(tmp_path, "sound", parameters=dict(PAPER_TABLE2)))
+    done = run_katanad("run-campaign", str(plan), "--out", str(tmp_path / "c"), "--skip-check")
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert not (tmp_path / "c" / "check.json").exists()
+    recording = read_recording(*sorted((tmp_path / "c").glob("campaign-*.mcap")))
+    events = {e["kind"]: e["message"] for e in recording.topic("/campaign/events")}
+    assert events["check-skipped"] == "the arm check was left out (--skip-check)"
+    assert len(recording.pose_records()) == 30
+    report = (tmp_path / "c" / "report.md").read_text()
+    assert "Arm check: skipped (run-campaign --skip-check)" in report

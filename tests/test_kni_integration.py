@@ -158,6 +158,9 @@ def test_a_kni_arm_calibrates_as_well_as_a_canopen_one(tmp_path: Path) -> None:
             poses={"count": 118, "seed": 11},
             write_back={"mode": "dry-run"},
             verification={"enabled": False},
+            # The arm check off: its moves differ between the controllers (KNI's polling), and
+            # with them the emulated servo's settling draws; the poses' then are the same.
+            check={"enabled": False},
         )
         outcome = Campaign(plan, tmp_path / emulate).run()
         assert outcome.status == "done", outcome.message

@@ -183,31 +183,157 @@ def test_a_hand_edited_model_file_is_refused_naming_the_key(
         store.read()
 
 
-def test_a_write_cut_between_the_renames_is_recognised(store: KniStore) -> None:
-    store.write(CALIBRATED, calibration_id=1)
-    written = store.config_path.read_bytes()
-    # The configuration renamed, the model file not yet: the configuration of a newer write.
-    newer = KniStore(store.config_path).rewritten(
-        written, CALIBRATED + 0.001, store.read().base_angle_offsets_deg
-    )
-    store.config_path.write_bytes(newer)
-    message = store.read().disagreement
-    assert message is not None and "a write cut between its two renames" in message
+class _Killed(BaseException):
+    """A kill where it is raised: no ``except OSError`` of the write sees it, nothing is undone."""
 
 
-def test_a_sync_failure_after_both_renames_says_both_files_are_new(
+def _kill_at_the_rename_of(path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    real_replace = os.replace
+
+    def replace(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> None:
+        if Path(dst) == path:
+            raise _Killed
+        real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", replace)
+
+
+def test_a_write_cut_between_the_renames_is_recognised_and_completed_counting_zeros_once(
     store: KniStore, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    def failing_sync(directory: Path) -> None:
-        raise OSError(5, "Input/output error")
+    stock = store.read()
+    _kill_at_the_rename_of(store.config_path, monkeypatch)
+    with pytest.raises(_Killed):
+        store.write(CALIBRATED, calibration_id=1)
+    monkeypatch.undo()
+    # The model file first: it stands, new, beside the configuration it replaces.
+    assert store.config_path.read_bytes() == KNI_CONFIG.read_bytes()
+    cut = store.read()
+    assert cut.disagreement is not None and "cut between its two renames" in cut.disagreement
+    assert np.array_equal(cut.base_angle_offsets_deg, stock.base_angle_offsets_deg)
+    # Written again (a resume), the zeros are counted from the recorded base, once.
+    store.write(CALIBRATED, calibration_id=1)
+    done = store.read()
+    assert done.disagreement is None
+    expected = kni_store.config_angle_offsets(CALIBRATED, stock.base_angle_offsets_deg)
+    assert np.allclose(done.config.angle_offsets_deg, expected, atol=1e-9)
+    assert not list(store.config_path.parent.glob(".*.tmp"))  # the cut write's leftovers
 
-    monkeypatch.setattr(kni_store, "_sync_directory", failing_sync)
+
+def test_a_configuration_that_cannot_be_replaced_puts_the_model_file_back(
+    store: KniStore, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    store.write(CALIBRATED, calibration_id=1)
+    config, model = store.config_path.read_bytes(), store.model_path.read_bytes()
+    real_replace = os.replace
+
+    def full_disk_for_the_configuration(
+        src: str | os.PathLike[str], dst: str | os.PathLike[str]
+    ) -> None:
+        if Path(dst) == store.config_path:  # the second rename, after the model file's
+            raise OSError(28, "No space left on device")
+        real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", full_disk_for_the_configuration)
+    with pytest.raises(KniStoreError) as info:
+        store.write(CALIBRATED + 0.001, calibration_id=2)
+    assert info.value.outcome.unchanged, info.value
+    assert (store.config_path.read_bytes(), store.model_path.read_bytes()) == (config, model)
+
+
+def test_a_configuration_an_older_katanad_cut_from_its_model_file_is_never_a_fresh_base(
+    store: KniStore, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An earlier katanad renamed the configuration first: killed before the model file's
+    rename, it left the new configuration and its model file in a temporary file only."""
+    store.write(CALIBRATED, calibration_id=1)
+    leftover = store.model_path.with_name(f".{store.model_path.name}.4242.tmp")
+    store.model_path.rename(leftover)
+    with pytest.raises(InputError) as info:
+        store.read()
+    message = str(info.value)
+    assert str(leftover) in message and "fresh base" in message and "arm.cfg.bak" in message
+    with pytest.raises(InputError):
+        store.write(CALIBRATED, calibration_id=2)  # nothing counted twice
+    # A leftover of a write cut before anything was renamed names another configuration.
+    store.config_path.write_bytes(KNI_CONFIG.read_bytes())
+    assert store.read().stamp == 0
+
+
+def test_each_file_keeps_its_mode_and_owner_and_a_new_one_takes_the_configurations(
+    store: KniStore,
+) -> None:
+    if os.geteuid() != 0:
+        pytest.skip("giving files to another user needs root")
+    os.chown(store.config_path, 65534, 65534)
+    os.chmod(store.config_path, 0o664)
+    previous = os.umask(0o077)  # the unit's
+    try:
+        store.write(CALIBRATED, calibration_id=1)
+        for path in (store.config_path, store.model_path, store._backup_path):
+            found = path.stat()
+            assert (oct(found.st_mode & 0o7777), found.st_uid, found.st_gid) == (
+                oct(0o664),
+                65534,
+                65534,
+            ), path
+        os.chown(store.model_path, 0, 65534)
+        os.chmod(store.model_path, 0o640)
+        store.write(CALIBRATED + 0.001, calibration_id=2)
+    finally:
+        os.umask(previous)
+    found = store.model_path.stat()
+    assert (found.st_mode & 0o7777, found.st_uid, found.st_gid) == (0o640, 0, 65534)
+    found = store.config_path.stat()
+    assert (found.st_mode & 0o7777, found.st_uid, found.st_gid) == (0o664, 65534, 65534)
+
+
+def test_check_writable_tries_the_directory_and_changes_nothing(
+    store: KniStore, tmp_path: Path
+) -> None:
+    before = sorted(p.name for p in tmp_path.iterdir())
+    store.check_writable()
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+    store._backup_path.mkdir()
+    with pytest.raises(InputError, match=re.escape("arm.cfg.bak: not a file")):
+        store.check_writable()
+    store._backup_path.rmdir()
+    elsewhere = KniStore(store.config_path, tmp_path / "missing" / "model.json")
+    with pytest.raises(InputError, match="cannot be written back here") as info:
+        elsewhere.check_writable()
+    assert "dry-run" in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("failing", "left"),
+    [
+        # the model file's directory, synced before the configuration's rename: a cut write
+        (1, {"configuration": "old", "model_file": "new"}),
+        # the configuration's, after both renames
+        (2, {"configuration": "new", "model_file": "new"}),
+    ],
+)
+def test_a_sync_failure_says_what_each_file_holds_and_writing_again_completes_it(
+    store: KniStore, monkeypatch: pytest.MonkeyPatch, failing: int, left: dict[str, str]
+) -> None:
+    real_sync = kni_store.sync_directory
+    calls: list[Path] = []
+
+    def failing_sync(directory: Path) -> None:
+        calls.append(directory)
+        if len(calls) == failing:
+            raise OSError(5, "Input/output error")
+        real_sync(directory)
+
+    monkeypatch.setattr(kni_store, "sync_directory", failing_sync)
     with pytest.raises(KniStoreError) as info:
         store.write(CALIBRATED, calibration_id=3)
-    assert not info.value.outcome.unchanged
-    assert info.value.outcome.to_json() == {"configuration": "new", "model_file": "new"}
+    assert info.value.outcome.to_json() == left
     monkeypatch.undo()
-    assert np.array_equal(KniStore(store.config_path).read().params, CALIBRATED)
+    assert (store.read().disagreement is None) == (left["configuration"] == "new")
+    store.write(CALIBRATED, calibration_id=3)
+    again = KniStore(store.config_path).read()
+    assert again.disagreement is None and np.array_equal(again.params, CALIBRATED)
 
 
 def test_kni_config_counts_the_zeros_a_written_configuration_holds_once(

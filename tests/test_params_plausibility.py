@@ -119,7 +119,11 @@ def test_params_write_and_restore_refuse_implausible_files_before_touching_the_a
 def test_a_campaign_does_not_write_back_a_calibration_outside_the_band(tmp_path: Path) -> None:
     truth = tmp_path / "far.yaml"  # an arm 15 mm longer than a Katana 450 can plausibly be
     truth.write_text(yaml.safe_dump({"name": "far", "parameters": {"d6": 215.0}}), "utf-8")
-    plan = small_plan(bus={"truth": str(truth)}, verification={"enabled": False})
+    # The arm check off: it would refuse this arm's tool (15 mm off) before the calibration
+    # whose write-back this test is about.
+    plan = small_plan(
+        bus={"truth": str(truth)}, verification={"enabled": False}, check={"enabled": False}
+    )
     with connect(plan) as hw:
         before = hw.arm.read_model()
         outcome = Campaign(plan, tmp_path / "c", echo=lambda _: None).run(hw)

@@ -261,7 +261,13 @@ def test_unwritable_output_directory_is_refused_before_anything_moves(tmp_path: 
 
 
 def test_a_campaign_left_with_too_few_poses_fails_cleanly(tmp_path: Path) -> None:
-    plan = small_plan(poses={"count": 20}, sampling={"frames": 8, "min_frames": 6, "retries": 0})
+    # The arm check off: its tracker test would stop the campaign before the acquisition whose
+    # faults this test is about.
+    plan = small_plan(
+        poses={"count": 20},
+        sampling={"frames": 8, "min_frames": 6, "retries": 0},
+        check={"enabled": False},
+    )
     with start_emulators(plan) as emulators, connect(plan, emulators) as hw:
         emu = emulators.tracker
         emu.config = dataclasses.replace(emu.config, occluded_markers=frozenset({0}))  # all poses

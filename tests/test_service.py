@@ -183,7 +183,9 @@ def test_campaign_over_the_cli_to_completion(
         p["phase"] for k, p in seen if k.endswith("/progress") and p["campaign_id"] == campaign_id
     ]
     # Planning progress comes first when the poses take over a second to plan (a loaded machine).
-    measured = [phase for phase in phases if not phase.startswith("planning: ")]
+    measured = [
+        phase for phase in phases if not phase.startswith("planning: ") and phase != "check"
+    ]
     assert measured[0] == "acquiring" and measured[-1] == "done"
     assert {"calibrating", "verifying"} <= set(phases)
     for key, payload in seen:

@@ -84,6 +84,7 @@ def test_campaigns_with_random_faults_lose_nothing(tmp_path: Path) -> None:
             motion={"on_collision": policy},
             sampling={"frames": 8, "min_frames": 6, "retries": 1},
             verification={"enabled": False},
+            check={"enabled": False},  # the faults are the acquisition's, not a miswired arm's
         )
         directory = tmp_path / f"c{k}"
         done: dict[str, Any] = {"status": None, "measured": 0}

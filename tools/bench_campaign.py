@@ -73,6 +73,9 @@ def plan_document(poses: int = 118, speed: float = 0.0) -> dict[str, Any]:
     doc["bus"]["speed"] = speed
     doc["poses"]["count"] = poses
     doc["zenoh"] = {"enabled": True, "listen": [], "connect": []}
+    # The figures are the acquisition's: the arm check before it (katanad check, its own
+    # figure in the README: 48 s at real speed) would add its moves to the first pose's time.
+    doc["check"] = {"enabled": False}
     return doc
 
 

@@ -18,9 +18,35 @@ reproduce the model exactly, with nothing counted twice:
   theta holds it) does not count it again because katanad's angle does not take it from the
   file.
 
+**The invariant: a configuration whose angleOffsets differ from what its model file implies is
+never taken as a fresh base.** katanad takes the configuration's angleOffsets as the base only
+when there is no model file (a configuration katanad never wrote); whenever there is one, the
+base is the one it records, whatever the configuration says. So a write never lets a
+configuration that carries katanad's joint zeros stand without a model file naming it: the model
+file (its base, the sha256 of the configuration it goes with and of the one it replaces) is put
+in place *before* the configuration. A write cut anywhere (SIGKILL, power loss) leaves one of
+three states, each read for what it is:
+
+1. both files old (cut before the model file's rename; leftover temporary files are removed by
+   the next write);
+2. the model file new, the configuration still the one it replaces (cut between the renames):
+   the configuration's sha256 is the one the model file says it replaces, and reading the model
+   reports the cut (``disagreement``: ``katanad params read`` exits 1, a campaign records a
+   ``mixed-model`` event); the base is the model file's, so writing again completes the write
+   without counting a zero twice;
+3. both new.
+
+An earlier katanad renamed the configuration first; a cut between its renames left a
+configuration carrying joint zeros with its model file only in a temporary file beside it. Such
+a configuration is refused (the temporary file names it by its sha256), never taken as a base.
+
 A write is all or nothing: both new files are written beside the old ones and synced, the
-configuration is backed up (``NAME.bak``), then the two renames; if the second fails the first
-is undone. Every other byte of the configuration stays as it was.
+configuration is backed up (``NAME.bak``: the configuration before the last write that changed
+it, so writing the same model again keeps it), the model file's rename, synced (a power cut
+cannot reorder it), then the configuration's; if that fails the first is undone. Every other byte of the
+configuration stays as it was, and so do the files' modes and owners (``katanad.arm.kni_files``:
+each file replaced keeps its own, the ``.bak``, a copy of the configuration, and a new model
+file take the configuration's). ``check_writable`` tries it all before a campaign starts.
 
 A model file an earlier katanad wrote under its old joint convention (formats 1 and 2) is
 refused, naming it: its joint zeros are counted from another angle base.
@@ -28,7 +54,6 @@ refused, naming it: its joint zeros are counted from another angle base.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import os
@@ -42,6 +67,18 @@ import numpy as np
 
 from katanad.arm.coding import KNI_SIGN
 from katanad.arm.interface import StoredModel
+from katanad.arm.kni_files import (
+    Owner,
+    leftover_models,
+    leftovers,
+    owner_of,
+    remove,
+    sync_directory,
+    temporary,
+    try_directory,
+    why,
+    write_synced,
+)
 from katanad.drivers.errors import ModelWriteError
 from katanad.drivers.kni.config_file import KniConfig, parse_config, rewrite_config
 from katanad.errors import InputError
@@ -189,21 +226,36 @@ class KniStore:
         config = parse_config(data, str(self.config_path))
         file_offsets = np.array(config.angle_offsets_deg)
         if not self.model_path.exists():
+            self._refuse_a_configuration_cut_from_its_model(data, file_offsets)
             params = np.array(NOMINAL, dtype=float)
             for n, name in SEGMENT_PARAMETERS.items():
                 params[INDEX[name]] = config.segments_mm[n - 1]
             return KniModel(config, params, np.array(NO_EFFECTS), file_offsets, 0, 0, None)
         doc = self._read_model_doc()
         params, effects, base = _model_values(doc, str(self.model_path))
-        disagreement = self._disagreement(config, params, base)
-        written = doc.get("configuration", {}).get("sha256")
-        if disagreement and written is not None and written != hashlib.sha256(data).hexdigest():
-            disagreement += (
-                " (the model file was written for another version of it: a write cut between "
-                "its two renames, or an edit since)"
-            )
+        disagreement = self._disagreement(config, params, base, data, doc.get("configuration"))
         stamp, calibration_id = int(doc["stamp"]), int(doc["calibration_id"])
         return KniModel(config, params, effects, base, stamp, calibration_id, disagreement)
+
+    def _refuse_a_configuration_cut_from_its_model(self, data: bytes, offsets: FloatArray) -> None:
+        """With no model file the configuration's angleOffsets become the base: not those of a
+        configuration an earlier katanad's write (configuration renamed first) left when cut
+        before its model file's rename, a model file still in a temporary file naming it."""
+        for leftover, base in leftover_models(self.model_path, hashlib.sha256(data).hexdigest()):
+            if len(base) == len(offsets) and np.any(np.abs(np.array(base) - offsets) > _AGREE):
+                raise InputError(
+                    f"{self.config_path}: written by a katanad write-back that was cut before "
+                    f"its model file was put in place ({leftover} holds it, and no "
+                    f"{self.model_path.name} stands): the configuration's angleOffsets carry "
+                    "joint zeros counted from other angleOffsets, so katanad will not take them "
+                    f"as a fresh base; move {leftover} to {self.model_path} (the model this "
+                    f"configuration was written with), or put {self._backup_path.name} back "
+                    f"over {self.config_path.name} (the configuration before that write)"
+                )
+
+    @property
+    def _backup_path(self) -> Path:
+        return self.config_path.with_name(self.config_path.name + ".bak")
 
     def _read_config_bytes(self) -> bytes:
         try:
@@ -236,8 +288,11 @@ class KniStore:
                 raise InputError(f"{where}: {key}: expected an integer")
         return doc
 
-    def _disagreement(self, config: KniConfig, params: FloatArray, base: FloatArray) -> str | None:
-        """Where the configuration no longer says what the model file was written with."""
+    def _disagreement(
+        self, config: KniConfig, params: FloatArray, base: FloatArray, data: bytes, recorded: object
+    ) -> str | None:
+        """Where the configuration (bytes ``data``) no longer says what the model file was
+        written with (``recorded``: its ``configuration`` entry), and why when that is known."""
         expected = config_angle_offsets(params, base)
         found = np.array(config.angle_offsets_deg)
         parts = [
@@ -249,7 +304,57 @@ class KniStore:
                 parts.append(f"segment{n} {config.segments_mm[n - 1]:.9g} (model file {value:.9g})")
         if not parts:
             return None
-        return f"{self.config_path} was changed after katanad wrote it: " + "; ".join(parts)
+        what = "; ".join(parts)
+        digest = hashlib.sha256(data).hexdigest()
+        written = recorded if isinstance(recorded, dict) else {}
+        if written.get("replaces_sha256") == digest:
+            return (
+                f"{self.config_path}: a write-back was cut between its two renames: "
+                f"{self.model_path.name} holds the new model, {self.config_path.name} still the "
+                f"configuration that write replaces ({what}); katanad counts joint angles from "
+                "the model file's base angleOffsets, so writing again completes it without "
+                "counting a joint zero twice (a campaign: run-campaign --resume; else katanad "
+                "params write or restore)"
+            )
+        message = f"{self.config_path} was changed after katanad wrote it: {what}"
+        if written.get("sha256") not in (None, digest):
+            message += (
+                " (the model file was written for another version of it: an edit since, or a "
+                "write an earlier katanad cut between its two renames)"
+            )
+        return message
+
+    def check_writable(self) -> None:
+        """Refuse (``InputError``), before a campaign starts, a write-back that could not
+        happen: in the configuration's directory and the model file's, a file is created with
+        the mode and owner the write would give it, renamed and removed (what a write does with
+        its temporary files, the ``.bak`` and the renames); a ``.bak`` or model file that is not
+        a file is refused too. Nothing katanad keeps is changed."""
+        try:
+            config_owner = owner_of(self.config_path)
+            model_owner = owner_of(self.model_path) if self.model_path.exists() else config_owner
+        except OSError as exc:
+            raise InputError(
+                f"{exc.filename}: cannot read its mode and owner: {exc.strerror or exc}"
+            ) from None
+        for path in (self._backup_path, self.model_path):
+            if path.exists() and not path.is_file():
+                raise InputError(
+                    f"{path}: not a file, so a write-back cannot replace it; move it aside"
+                )
+        tries = {(self.config_path.parent, config_owner), (self.model_path.parent, model_owner)}
+        for directory, owner in sorted(tries, key=lambda each: str(each[0])):
+            try:
+                try_directory(directory, owner, self.config_path.name)
+            except OSError as exc:
+                raise InputError(
+                    f"{directory}: the KNI arm's model cannot be written back here: {why(exc)}. "
+                    f"A write-back replaces {self.config_path.name}, {self._backup_path.name} "
+                    f"and {self.model_path.name} through temporary files and renames in this "
+                    "directory, each keeping its mode and owner: make the directory writable for "
+                    f"uid {os.geteuid()} (under systemd also its ReadWritePaths=), or run with "
+                    "write_back.mode dry-run"
+                ) from None
 
     def write(
         self,
@@ -260,7 +365,7 @@ class KniStore:
         effects: FloatArray | None = None,
     ) -> KniModel:
         """Write ``params`` into both files and the joint ``effects`` (None: zero) into the
-        model file, all or nothing; returns what they hold after."""
+        model file, all or nothing, the model file first; returns what they hold after."""
         effects = np.array(NO_EFFECTS if effects is None else effects, dtype=float)
         old_bytes = self._read_config_bytes()  # read once: what is rewritten is what was read
         old = self._model_of(old_bytes)
@@ -274,29 +379,38 @@ class KniStore:
             "configuration": {
                 "file": self.config_path.name,
                 "sha256": hashlib.sha256(new_bytes).hexdigest(),
+                # A cut between the renames leaves this one in place: it is recognised by it.
+                "replaces_sha256": hashlib.sha256(old_bytes).hexdigest(),
             },
         }
         if effects.any():
             doc[EFFECTS_KEY] = effects_to_mapping(effects)
         model_bytes = (json.dumps(doc, indent=2) + "\n").encode()
-        config_tmp = _temporary(self.config_path)
-        model_tmp = _temporary(self.model_path)
-        backup = self.config_path.with_name(self.config_path.name + ".bak")
-        backup_tmp = _temporary(backup)
+        # What earlier writes killed before their renames left: never needed (state 1 above).
+        remove(*leftovers(self.config_path), *leftovers(self.model_path))
+        remove(*leftovers(self._backup_path))
+        config_tmp = temporary(self.config_path)
+        model_tmp = temporary(self.model_path)
+        backup = self._backup_path
+        backup_tmp = temporary(backup)
         try:  # the backup is replaced whole too: a cut write never leaves half a backup
-            _write_synced(backup_tmp, old_bytes)
-            os.replace(backup_tmp, backup)
-            _write_synced(config_tmp, new_bytes)
-            _write_synced(model_tmp, model_bytes)
+            old_model_bytes = self.model_path.read_bytes() if self.model_path.exists() else None
+            config_owner = owner_of(self.config_path)
+            model_owner = config_owner if old_model_bytes is None else owner_of(self.model_path)
+            if new_bytes != old_bytes:  # the .bak: the configuration before the last change
+                write_synced(backup_tmp, old_bytes, config_owner)
+                os.replace(backup_tmp, backup)
+            write_synced(config_tmp, new_bytes, config_owner)
+            write_synced(model_tmp, model_bytes, model_owner)
         except OSError as exc:
-            _remove(config_tmp, model_tmp, backup_tmp)
+            remove(config_tmp, model_tmp, backup_tmp)
             raise KniStoreError(
-                f"cannot write beside {self.config_path}: {exc}", _UNCHANGED
+                f"cannot write beside {self.config_path}: {why(exc)}", _UNCHANGED
             ) from exc
         if should_stop is not None and should_stop():
-            _remove(config_tmp, model_tmp)
+            remove(config_tmp, model_tmp)
             raise KniStoreError("stopped before the files were replaced", _UNCHANGED)
-        self._commit(config_tmp, model_tmp, old_bytes)
+        self._commit(config_tmp, model_tmp, old_model_bytes, model_owner)
         written = self.read()
         if (
             written.disagreement is not None
@@ -309,32 +423,54 @@ class KniStore:
             )
         return written
 
-    def _commit(self, config_tmp: Path, model_tmp: Path, old_bytes: bytes) -> None:
-        try:
-            os.replace(config_tmp, self.config_path)
-        except OSError as exc:
-            _remove(config_tmp, model_tmp)
-            raise KniStoreError(f"cannot replace {self.config_path}: {exc}", _UNCHANGED) from exc
+    def _commit(
+        self, config_tmp: Path, model_tmp: Path, old_model_bytes: bytes | None, model_owner: Owner
+    ) -> None:
+        """The model file's rename, then the configuration's: a configuration carrying the new
+        joint zeros never stands without the model file that names its base."""
         try:
             os.replace(model_tmp, self.model_path)
         except OSError as exc:
-            try:  # put the old configuration back: the old model file still stands
-                _write_synced(config_tmp, old_bytes)
-                os.replace(config_tmp, self.config_path)
-            except OSError:
-                outcome = FileWriteOutcome("new", "old")
-            else:
-                outcome = _UNCHANGED
-            _remove(config_tmp, model_tmp)
-            raise KniStoreError(f"cannot replace {self.model_path}: {exc}", outcome) from exc
-        try:  # both renames done: only their durability is in question now
-            _sync_directory(self.model_path.parent)
-            _sync_directory(self.config_path.parent)
+            remove(config_tmp, model_tmp)
+            raise KniStoreError(
+                f"cannot replace {self.model_path}: {why(exc)}", _UNCHANGED
+            ) from exc
+        try:  # durable before the configuration's rename: a power cut must not reorder them
+            sync_directory(self.model_path.parent)
+        except OSError as exc:
+            remove(config_tmp)
+            raise KniStoreError(  # state 2 at worst: read as a cut, completed by writing again
+                f"{self.model_path.parent}: the new model file is in place but not synced: {exc}",
+                FileWriteOutcome("old", "new"),
+            ) from exc
+        try:
+            os.replace(config_tmp, self.config_path)
+        except OSError as exc:
+            outcome = self._put_model_file_back(old_model_bytes, model_owner, model_tmp)
+            remove(config_tmp, model_tmp)
+            raise KniStoreError(f"cannot replace {self.config_path}: {why(exc)}", outcome) from exc
+        try:  # both renames done: only the configuration's durability is in question now
+            sync_directory(self.config_path.parent)
         except OSError as exc:
             raise KniStoreError(
                 f"{self.config_path.parent}: the new files are in place but not synced: {exc}",
                 FileWriteOutcome("new", "new"),
             ) from exc
+
+    def _put_model_file_back(
+        self, old_bytes: bytes | None, owner: Owner, tmp: Path
+    ) -> FileWriteOutcome:
+        """Undo the model file's rename (the configuration's failed): its old bytes back, or no
+        model file where there was none. What the two files hold after."""
+        try:
+            if old_bytes is None:
+                self.model_path.unlink()
+            else:
+                write_synced(tmp, old_bytes, owner)
+                os.replace(tmp, self.model_path)
+        except OSError:
+            return FileWriteOutcome("old", "new")  # state 2: read as a cut write
+        return _UNCHANGED
 
 
 _UNCHANGED = FileWriteOutcome("old", "old")
@@ -358,28 +494,3 @@ def _model_values(doc: dict[str, Any], where: str) -> tuple[FloatArray, FloatArr
     ):
         raise InputError(f"{where}: base_angle_offsets_deg: expected {N_JOINTS} finite numbers")
     return params, effects, np.array(offsets, dtype=float)
-
-
-def _temporary(path: Path) -> Path:
-    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
-
-
-def _write_synced(path: Path, data: bytes) -> None:
-    with path.open("wb") as handle:
-        handle.write(data)
-        handle.flush()
-        os.fsync(handle.fileno())
-
-
-def _sync_directory(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _remove(*paths: Path) -> None:
-    for path in paths:
-        with contextlib.suppress(OSError):
-            path.unlink()

@@ -5,21 +5,26 @@ tracker sees the tool at every stop (``katanad.campaign.check`` measures them). 
 points, in the tracker's own frame:
 
 - **registration**: the best rigid motion of the nominal model's tool points onto the measured
-  ones (Kabsch), then refined together with each joint's zero, each joint's scale (how far it
-  turns per commanded degree, about the start pose) and the tool length (``lm``, 16 unknowns
-  from 48 coordinates); its residual says whether the model describes the arm at all;
+  ones (Kabsch), then refined together with the joint zeros and the tool length (``lm``, 11
+  unknowns from 48 coordinates); its residual says whether the model describes the arm at all;
 - **per joint**: the measured tool displacement from -step to +step against the nominal model's,
-  in the base frame (over 90 deg apart: the joint turns the other way), and its fitted scale (off
-  1 by more than ``ratio_tolerance``: a wrong encoder scale or gear);
+  in the base frame (over 90 deg apart: the joint turns the other way), and its **scale**: the
+  length of that displacement over the model's (off 1 by more than ``ratio_tolerance``: a wrong
+  encoder scale or gear). The model there is the nominal one with what the fit found beyond
+  plausibility (a zero outside the band, a tool far off): those are where the arm really
+  stands, while inside the band the fit would trade a joint's scale error for its neighbours'
+  zeros (they move the tool alike over so few stops) and hide it. Not a fitted scale per
+  joint, for the same reason, nor the angle of the arc through the three stops: over 10 deg the
+  tracker's noise puts the circle's centre a few per cent off;
 - **joint zeros** (theta2..theta5; joint 1's zero turns the whole arm about the vertical, which
   a free tracker placement takes up) and the **tool length** (d6): outside the plausibility band,
   or the tool far from the plan's, a wrong zero in the configuration or the wrong tool.
 
 How the defaults were chosen (``CheckLimits``): a step of 5 deg moves the tool 10-40 mm; with
-the tracker's noise (0.01 mm per frame) a Table 2 arm's fitted scales are 1 within 0.5 % (the
-geometry errors the check does not fit land partly in them; ``tests/test_check.py`` measures
-it), so 2 % is four times a sound arm's worst and well under the smallest gear or scale error
-worth finding (5 %). The tracker placement reported is the nominal model's rigid fit: with
+the tracker's noise (0.01 mm per frame) a Table 2 arm's scales are 1 within 0.5 %, and the
+truth file's gear play (0.05 deg over the 10 deg turned) moves them by 0.5 % more
+(``tests/test_check.py`` measures it), so 2 % is twice a sound arm's worst and well under the
+smallest gear or scale error worth finding (5 %). The tracker placement reported is the nominal model's rigid fit: with
 joint 1 moved only 5 deg, joint 2's zero and a turn of the placement about joint 2's axis
 move the tool almost alike, so the fitted one trades a few tenths of a degree between them.
 A joint zero beyond the model's own plausibility band (5 deg) is a configuration error, never a
@@ -119,16 +124,14 @@ def _in_base(points_mm: FloatArray, registration: Registration) -> FloatArray:
 
 
 #: What the check fits besides the tracker placement: the zeros the placement leaves
-#: observable (joint 1's turns the whole arm about the vertical, as a placement does), each
-#: joint's scale (how far it turns per commanded degree, about the start pose) and the tool
-#: length, with the placement 16 unknowns from the 48 coordinates of 16 stops.
+#: observable (joint 1's turns the whole arm about the vertical, as a placement does) and the
+#: tool length, with the placement 11 unknowns from the 48 coordinates of 16 stops.
 _ZEROS = (1, 2, 3, 4)  # theta2..theta5 as indices of the joints 0..4
 
 
 @dataclass(frozen=True)
 class _Fitted:
     zeros_deg: FloatArray  # (5,), joint 1's 0
-    scales: FloatArray  # (5,)
     tool_mm: float
     registration: Registration
 
@@ -136,11 +139,10 @@ class _Fitted:
 def _fit(
     q: FloatArray, tracker_mm: FloatArray, start: Registration, planned_tool_mm: float
 ) -> _Fitted | None:
-    """The joint zeros, scales, tool length and placement that best put the model's tool on
-    the measured points (lm); None if they do not converge (no arm like a Katana's)."""
+    """The joint zeros, tool length and placement that best put the model's tool on the
+    measured points (lm); None if they do not converge (no arm like a Katana's)."""
     from scipy.optimize import least_squares  # half a second to import: only when checking
 
-    centre = q[0]
     rotation0 = start.rotation
 
     def unpack(x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -148,18 +150,16 @@ def _fit(
         zeros[list(_ZEROS)] = x[:4]
         params = NOMINAL.copy()
         params[INDEX["d6"]] = x[4]
-        scales = 1.0 + x[5:10]
-        rotation = rotation_vector_matrix(x[10:13])[0] @ rotation0
-        translation = start.translation + x[13:16]
-        joints = centre + scales * (q - centre) + zeros
-        return forward_kinematics(joints, params).position, rotation, translation, zeros
+        rotation = rotation_vector_matrix(x[5:8])[0] @ rotation0
+        translation = start.translation + x[8:11]
+        return forward_kinematics(q + zeros, params).position, rotation, translation, zeros
 
     def residual(x: FloatArray) -> FloatArray:
         tool, rotation, translation, _ = unpack(x)
         out: FloatArray = (tool @ rotation.T + translation - tracker_mm).ravel()
         return out
 
-    x0 = np.zeros(16)
+    x0 = np.zeros(11)
     x0[4] = planned_tool_mm
     fit = least_squares(residual, x0, method="lm", x_scale="jac", max_nfev=2000)
     if not fit.success:
@@ -172,7 +172,22 @@ def _fit(
         float(np.sqrt((distances**2).mean())),
         float(distances.max()),
     )
-    return _Fitted(zeros, 1.0 + fit.x[5:10], float(fit.x[4]), registration)
+    return _Fitted(zeros, float(fit.x[4]), registration)
+
+
+def _beyond_the_band(
+    q: FloatArray, fitted: _Fitted | None, limits: CheckLimits, planned_tool_mm: float
+) -> tuple[FloatArray, FloatArray]:
+    """Joint angles and parameters of the nominal model with what ``fitted`` found outside the
+    plausibility band: a joint zero beyond ``zero_band_deg``, a tool beyond the tolerance."""
+    params = NOMINAL.copy()
+    if fitted is None:
+        return q, params
+    if abs(fitted.tool_mm - planned_tool_mm) > limits.tool_tolerance_mm:
+        params[INDEX["d6"]] = fitted.tool_mm
+    zeros = np.where(np.abs(fitted.zeros_deg) > limits.zero_band_deg, fitted.zeros_deg, 0.0)
+    joints: FloatArray = q + zeros
+    return joints, params
 
 
 def analyse(
@@ -194,11 +209,12 @@ def analyse(
     fitted = _fit(q, tracker_mm, nominal, planned_tool_mm)
     problems: list[str] = []
     if fitted is None:
-        problems.append("the points do not fit a Katana's model even with free zeros and scales")
+        problems.append("the points do not fit a Katana's model even with free joint zeros")
     # The sense of a joint's motion against the nominal model and its placement (a fit with a
-    # joint turning the wrong way is no reference for it); its amount is its fitted scale.
+    # joint turning the wrong way is no reference for it); its amount against the fitted one's.
     seen = _in_base(tracker_mm, nominal)
     nominal_tool = forward_kinematics(q, NOMINAL).position
+    fitted_tool = forward_kinematics(*_beyond_the_band(q, fitted, limits, planned_tool_mm)).position
     joints = []
     for joint in range(1, N_JOINTS + 1):
         minus = np.flatnonzero(moved == -joint)
@@ -209,7 +225,8 @@ def analyse(
         expected = nominal_tool[plus[0]] - nominal_tool[minus[0]]
         cosine = motion @ expected / (np.linalg.norm(motion) * np.linalg.norm(expected))
         angle = float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
-        scale = float("nan") if fitted is None else float(fitted.scales[joint - 1])
+        turned = np.linalg.norm(fitted_tool[plus[0]] - fitted_tool[minus[0]])
+        scale = float(np.linalg.norm(motion) / turned)
         zero = None if fitted is None or joint == 1 else float(fitted.zeros_deg[joint - 1])
         joints.append(_judge(joint, angle, scale, zero, step_deg, limits))
     registration = nominal if fitted is None else fitted.registration

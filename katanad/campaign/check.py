@@ -31,9 +31,9 @@ from katanad.calibration.check import (
 from katanad.campaign.hardware import Hardware, move_to_pose, settle
 from katanad.campaign.poses import plan_poses
 from katanad.campaign.stop import StopRequested
-from katanad.drivers.tracker import IDENTITY_BASE
-from katanad.drivers.tracker.sampling import collect_frames, sample_pose
-from katanad.errors import InputError
+from katanad.campaign.verify import measure_pose
+from katanad.drivers.tracker.sampling import collect_frames
+from katanad.errors import FaultError, InputError
 from katanad.kinematics.model import N_JOINTS, FloatArray, within_limits
 from katanad.plan import Plan
 from katanad.poses.iso9283 import first_outside
@@ -70,10 +70,10 @@ def check_stops(start_deg: FloatArray, step_deg: float) -> CheckStops:
     return CheckStops(np.array(rows), np.array(moved))
 
 
-def start_pose(plan: Plan, limits_deg: FloatArray) -> FloatArray:
-    """Where the check starts: ``check.start_deg``, or the planned pose nearest the per-joint
-    median of the plan's pose set whose every stop stays inside the limits less the margin and
-    above the table. InputError naming the key if none does."""
+def start_pose(plan: Plan, limits_deg: FloatArray, planned: FloatArray | None = None) -> FloatArray:
+    """Where the check starts: ``check.start_deg``, or the planned pose (``planned``, the plan's
+    pose set if None) nearest the per-joint median of the pose set whose every stop stays inside
+    the limits less the margin and above the table. InputError naming the key if none does."""
     workspace = plan.poses.workspace(limits_deg)
     step = plan.check.step_deg
 
@@ -92,7 +92,8 @@ def start_pose(plan: Plan, limits_deg: FloatArray) -> FloatArray:
                 f"{step:g} inside the joint limits less poses.joint_margin_deg and above the table"
             )
         return start
-    planned = plan_poses(plan, limits_deg).q_deg
+    if planned is None:
+        planned = plan_poses(plan, limits_deg).q_deg
     order = np.argsort(np.linalg.norm(planned - np.median(planned, axis=0), axis=1))
     for i in order:
         if fits(planned[i]):
@@ -121,6 +122,44 @@ class CheckRun:
     def passed(self) -> bool:
         return not self.tracker_problems and self.analysis is not None and self.analysis.passed
 
+    @property
+    def problems(self) -> list[str]:
+        """Every problem found, each joint's named."""
+        if self.analysis is None:
+            return list(self.tracker_problems)
+        joints = [f"joint {j.joint} {p}" for j in self.analysis.joints for p in j.problems]
+        return [*self.tracker_problems, *joints, *self.analysis.problems]
+
+
+def check_first(
+    hw: Hardware,
+    plan: Plan,
+    directory: Path,
+    stop: threading.Event,
+    event: Callable[[str, str], None],
+    progress: Callable[[int, int], None],
+    planned: FloatArray,
+    on_move: Callable[[FloatArray], None],
+    skip: bool = False,
+) -> None:
+    """A campaign's check before it measures any pose, unless the plan (``check.enabled``) or
+    ``run-campaign --skip-check`` (``skip``) leaves it out, which ``event`` records. Its verdict
+    goes to ``check.md`` in ``directory``; a failed check ends the campaign (FaultError) with
+    nothing measured and nothing written."""
+    if not plan.check.enabled or skip:
+        why = "check.enabled: false" if not plan.check.enabled else "--skip-check"
+        event("check-skipped", f"the arm check was left out ({why})")
+        return
+    result = run_check(hw, plan, stop, lambda k, n, _: progress(k, n), planned, on_move)
+    write_check(directory, result, plan)
+    if not result.passed:
+        message = f"the arm check failed: {'; '.join(result.problems)}"
+        event("check-failed", message)
+        raise FaultError(
+            f"{message}; no pose was measured and nothing written ({directory / 'check.md'})"
+        )
+    event("checked", f"the arm check passed ({result.duration_s:.0f} s)")
+
 
 def limits_of(plan: Plan) -> CheckLimits:
     c = plan.check
@@ -137,14 +176,18 @@ def run_check(
     plan: Plan,
     stop: threading.Event | None = None,
     progress: CheckProgress = _quiet,
+    planned: FloatArray | None = None,
+    on_move: Callable[[FloatArray], None] | None = None,
 ) -> CheckRun:
-    """Measure the check's stops on the connected arm (homed) and judge them."""
+    """Measure the check's stops on the connected arm (homed) and judge them; ``planned``: the
+    plan's poses, if already planned; ``on_move`` is told each target before the arm moves
+    (a campaign follows which way each joint last travelled)."""
     limits = hw.arm.joint_limits_deg
-    stops = check_stops(start_pose(plan, limits), plan.check.step_deg)
+    stops = check_stops(start_pose(plan, limits, planned), plan.check.step_deg)
     began = time.monotonic()
     total = len(stops.q_deg) + 1
     cancelled = None if stop is None else stop.is_set
-    move_to_pose(hw.arm, stops.q_deg[0], plan)
+    move_to_pose(hw.arm, stops.q_deg[0], plan, on_move)
     settle(hw.arm, plan, stop)
     progress(0, total, "watching the tracker at standstill")
     frames = collect_frames(hw.tracker, plan.check.noise_frames, 30.0, cancelled)
@@ -163,17 +206,18 @@ def run_check(
             stops, empty, np.zeros((0, 3)), visible, noise, None, tuple(bad_tracker), elapsed
         )
     read, tracker = [], []
-    criteria = plan.sampling.criteria()
     for k, q in enumerate(stops.q_deg, start=1):
         joint = int(abs(stops.moved[k - 1]))
         progress(k, total, f"joint {joint}" if joint else "start pose")
-        move_to_pose(hw.arm, q, plan)
+        move_to_pose(hw.arm, q, plan, on_move)
         state = settle(hw.arm, plan, stop)
-        sample = sample_pose(hw.tracker, IDENTITY_BASE, criteria, cancelled)
+        # Measured as a campaign measures a pose (its retries and spread limit), in the plan's
+        # base frame; the check takes the points back into the tracker's own frame.
+        sample = measure_pose(hw, plan.sampling, stop, f"check: stop {k}")
         if stop is not None and stop.is_set():
             raise StopRequested
         read.append(state.q_deg)
-        tracker.append(sample.position)
+        tracker.append(hw.base.rotation @ sample.position + hw.base.translation)
     read_deg, tracker_mm = np.array(read), np.array(tracker)
     analysis = analyse(
         read_deg, tracker_mm, stops.moved, plan.check.step_deg, noise, limits_of(plan)

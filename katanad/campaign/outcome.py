@@ -23,6 +23,10 @@ class Outcome:
     written: bool = False
     write_failure: WriteReport | None = None  # what the arm holds after a failed write-back
     verification: Verification | None = None
+    #: Why verification rejected the model written (not better than the old one), and whether
+    #: the model the arm held before the campaign was written back after it.
+    rejected: str | None = None
+    put_back: bool = False
     #: Per model (old, new; stored for `katanad iso9283`): the ISO 9283 test's iso9283.json.
     iso9283: dict[str, dict[str, Any]] = field(default_factory=dict)
     message: str = ""

@@ -33,6 +33,16 @@ if TYPE_CHECKING:
 URDF_FILE = "katana.urdf"
 
 
+def _check_text(directory: Path, plan: Plan) -> str:
+    """What the campaign's arm check said, or why there was none."""
+    if not (directory / "check.json").exists():
+        if not plan.check.enabled:
+            return "Arm check: off (check.enabled: false)."
+        return "Arm check: skipped (run-campaign --skip-check): the arm was not checked first."
+    passed = json.loads((directory / "check.json").read_text(encoding="utf-8")).get("passed")
+    return f"Arm check: {'passed' if passed else 'FAILED'} before the poses (check.md)."
+
+
 def write_report(
     directory: Path,
     plan: Plan,
@@ -56,6 +66,8 @@ def write_report(
         "write_failure": (
             None if outcome.write_failure is None else outcome.write_failure.to_json()
         ),
+        "rejected": outcome.rejected,
+        "put_back": outcome.put_back,
         "write_back_message": outcome.message,
         "parameters_before": parameters_to_mapping(before.params),
         "joint_effects_before": effects_to_mapping(before.effects),
@@ -77,6 +89,8 @@ def write_report(
         + f". Write-back: {plan.write_back.mode}, {_write_back_text(outcome)}.",
         "",
         f"Model: {plan.calibration.model}; {_approach_text(plan)}.",
+        "",
+        _check_text(directory, plan),
         "",
         "```",
         calibration_report([result]),
@@ -151,6 +165,17 @@ def _approach_text(plan: Plan) -> str:
 
 
 def _write_back_text(outcome: Outcome) -> str:
+    restore = "`katanad params restore params-before.yaml --plan plan.yaml`"
+    if outcome.rejected is not None:
+        if outcome.put_back:
+            return (
+                f"written, then **REJECTED**: {outcome.message}. The arm holds the model it held "
+                "before the campaign again"
+            )
+        return (
+            f"written, **REJECTED**, and **NOT put back**: {outcome.message}. To put back the "
+            f"model the arm held before the campaign, run in this directory: {restore}"
+        )
     if outcome.written:
         return "written"
     failure = outcome.write_failure
@@ -160,10 +185,12 @@ def _write_back_text(outcome: Outcome) -> str:
     if not failure.unchanged:
         text += (
             ". The set the arm held before the campaign is in `params-before.yaml`; to put it "
-            "back, run in this directory: `katanad params restore params-before.yaml --plan "
-            "plan.yaml`"
+            f"back, run in this directory: {restore}"
         )
-    return text
+    return text + (
+        ". Once the cause is fixed, `katanad run-campaign plan.yaml --resume .` run in this "
+        "directory retries the write-back (nothing is measured again)"
+    )
 
 
 _ISO_COLUMNS = (

@@ -14,11 +14,13 @@ A stop request (``request_stop()``: SIGTERM, Ctrl-C, an abort) is acted on withi
 period in a move or homing (the arm quick-stops), between tracker frames while sampling, at once
 while settling, and between the phases; a write-back in progress is finished first, never left
 half-way. Resuming re-runs the phases not yet finished: a campaign that wrote back does not write
-again, one that finished (its ``finished`` event recorded) is not resumed at all.
+again, one that finished is not resumed at all, unless its write-back failed (``ended.py``). A
+written model verification finds no better than the old one is put back (``write_back.py``).
 """
 
 from __future__ import annotations
 
+import functools
 import threading
 import time
 from collections.abc import Callable
@@ -30,9 +32,11 @@ import yaml
 
 from katanad import __version__, payloads
 from katanad.arm import Arm, JointState
-from katanad.arm.backends import planned_joint_limits
+from katanad.arm.backends import check_model_writable, planned_joint_limits
 from katanad.campaign.approach import Approach
+from katanad.campaign.check import check_first
 from katanad.campaign.directory import prepare_directory, segment_path
+from katanad.campaign.ended import ended, failure, refuse_other_kind
 from katanad.campaign.hardware import Hardware, connect, move_to_pose, settle
 from katanad.campaign.iso_test import (
     STORED,
@@ -53,7 +57,7 @@ from katanad.campaign.poses import check_resumed_poses, holdout_split, plan_pose
 from katanad.campaign.report import write_iso_report, write_report
 from katanad.campaign.stop import StopRequested
 from katanad.campaign.verify import verification_targets, verify
-from katanad.campaign.write_back import write_back
+from katanad.campaign.write_back import put_back, write_back
 from katanad.drivers.errors import (
     ArmCollisionError,
     ArmFaultError,
@@ -102,10 +106,13 @@ class Campaign:
         echo: Callable[[str], None] = print,
         progress: Callable[[dict[str, Any]], None] | None = None,
         iso9283_only: bool = False,
+        skip_check: bool = False,
     ) -> None:
         self.plan = plan
         #: ``katanad iso9283``: the ISO 9283 test with the stored model, nothing else.
         self.iso9283_only = iso9283_only
+        #: ``run-campaign --skip-check``: measure without the arm check (the report says so).
+        self.skip_check = skip_check
         self.directory = directory
         self.telemetry = telemetry or CampaignTelemetry(None, plan.robot)
         self.stop = stop or threading.Event()
@@ -129,7 +136,11 @@ class Campaign:
 
     def finished(self) -> bool:
         """Whether an earlier run of this campaign ended it (report written): nothing to resume."""
-        return _ended(self._read_earlier())
+        return ended(self._read_earlier())
+
+    def failure(self) -> str | None:
+        """Why a campaign an earlier run ended (``finished()``) ended ``failed``; None if done."""
+        return failure(self._read_earlier())
 
     # -- entry points ------------------------------------------------------------------------
 
@@ -146,13 +157,15 @@ class Campaign:
 
     def run(self, hardware: Hardware | None = None) -> Outcome:
         self._earlier = self._read_earlier()
-        if _ended(self._earlier):  # never reconnect, move, re-calibrate or rewrite it again
+        if ended(self._earlier):  # never reconnect, move, re-calibrate or rewrite it again
             raise InputError(
                 f"{self.directory}: campaign {self.campaign_id} is already done (report.md, "
                 "result.json); nothing to resume"
             )
-        self._check_kind()
+        refuse_other_kind(self._earlier, self.directory, self.iso9283_only)
         prepare_directory(self.directory)
+        if not self.iso9283_only and self.plan.write_back.mode == "apply":  # now, not at the end
+            check_model_writable(self.plan.bus)
         plan_file = self.directory / "plan.yaml"
         if not plan_file.exists():
             plan_file.write_text(
@@ -163,16 +176,6 @@ class Campaign:
             return self._run_with(hardware, work)
         with RobotLock(self.plan.robot, self.plan.bus), connect(self.plan) as connected:
             return self._run_with(connected, work)
-
-    def _check_kind(self) -> None:
-        """Refuse to resume a directory of the other kind (a calibration campaign or a
-        `katanad iso9283` test): each would finish, and so end, the other's work."""
-        iso = attained_records(self._earlier.topic(ISO_TOPIC), STORED)
-        poses = self._earlier.pose_records()
-        if self.iso9283_only and poses:
-            raise InputError(f"{self.directory}: a calibration campaign, not an ISO 9283 test")
-        if not self.iso9283_only and iso:
-            raise InputError(f"{self.directory}: an ISO 9283 test, not a calibration campaign")
 
     def _calibration(self) -> Work:
         """The campaign's work: measure every pose, then calibrate, write back, verify."""
@@ -185,6 +188,12 @@ class Campaign:
 
         def work(hw: Hardware, rec: CampaignRecorder, before: ArmModel, outcome: Outcome) -> None:
             self._event(rec, "started", f"{len(poses.q_deg)} poses, {len(done)} already measured")
+            if len(done) < len(poses.q_deg):  # the arm check first (katanad.campaign.check)
+                self._approach.start(hw.arm.read_positions().q_deg)
+                check_first(hw, self.plan, self.directory, self.stop,
+                            functools.partial(self._event, rec),
+                            functools.partial(self._progress, "check"), poses.q_deg,
+                            self._approach.move, self.skip_check)  # fmt: skip
             self._acquire(hw, rec, poses.q_deg, split, done, outcome)
             outcome.status = "calibrating"
             self._progress("calibrating", len(poses.q_deg), len(poses.q_deg))
@@ -380,9 +389,13 @@ class Campaign:
             models = {"new": model, "old": before}
             outcome.verification = verify(hw, targets, models, self.plan, rec, self.stop)
             self._event(rec, "verified", outcome.verification.summary())
-        if self.plan.verification.iso9283:
+            backup = self.directory / "params-before.yaml"
+            put_back(hw.arm, backup, rec, before, outcome, lambda k, m: self._event(rec, k, m))
+        if self.plan.verification.iso9283 and outcome.rejected is None:
             self._iso9283(hw, rec, "new", model, outcome)
         write_report(self.directory, self.plan, outcome, data, labels, before, hw.arm)
+        if outcome.message:  # ended, but not done: what --resume of it says
+            self._event(rec, "failed", outcome.message)
         self._event(rec, "finished", f"report: {self.directory / 'report.md'}")
 
     def _iso9283(
@@ -483,7 +496,3 @@ class Campaign:
         self.telemetry.publish("campaign/progress", payload)
         if self.on_progress is not None:
             self.on_progress(payload)
-
-
-def _ended(recording: Recording) -> bool:
-    return any(e.get("kind") == "finished" for e in recording.topic("/campaign/events"))

@@ -56,6 +56,16 @@ class Verification:
     def mean(self, model: str) -> float:
         return float(self.errors_mm[model].mean())
 
+    def worse(self, model: str, than: str) -> bool:
+        """Whether ``model`` missed the targets by more than ``than`` beyond the measurement's
+        own scatter: the mean of the paired differences (the same targets, in the same order)
+        above three standard errors of it. Two models at the verification floor (the servo's
+        settling and the tracker's noise, some 0.07 mm) differ by a few micrometres either way
+        from one run to the next; that is not a worse model."""
+        d = self.errors_mm[model] - self.errors_mm[than]
+        spread = 3.0 * float(d.std(ddof=1)) / np.sqrt(d.size) if d.size > 1 else 0.0
+        return float(d.mean()) > spread
+
     def summary(self) -> str:
         parts = [
             f"{name}: mean {e.mean():.4f} mm, max {e.max():.4f} mm"
@@ -78,10 +88,15 @@ class Verification:
         }
 
 
-def measure_pose(hw: Hardware, sampling: SamplingPlan, stop: threading.Event | None) -> PoseSample:
+def measure_pose(
+    hw: Hardware,
+    sampling: SamplingPlan,
+    stop: threading.Event | None,
+    what: str = "verification: a target",
+) -> PoseSample:
     """The tool where the arm stands, re-sampled as an acquisition pose is (the same criteria,
-    retries and spread limit: ``SamplingPlan``); a target that cannot be measured in the end
-    stops the verification as a fault."""
+    retries and spread limit: ``SamplingPlan``); a pose that cannot be measured in the end is
+    a fault, ``what`` naming it."""
     criteria = sampling.criteria()
     cancelled = None if stop is None else stop.is_set
     failure = ""
@@ -97,10 +112,7 @@ def measure_pose(hw: Hardware, sampling: SamplingPlan, stop: threading.Event | N
         if spread is None:
             return sample
         failure = spread
-    raise FaultError(
-        f"verification: a target could not be measured in {sampling.retries + 1} attempts: "
-        f"{failure}"
-    )
+    raise FaultError(f"{what} could not be measured in {sampling.retries + 1} attempts: {failure}")
 
 
 def verification_targets(count: int, seed: int, plan: Plan, limits_deg: FloatArray) -> Targets:

@@ -1,5 +1,7 @@
 """A campaign's write-back: the calibrated model into the arm per the plan, all or nothing,
-nothing implausible, never twice; what happened recorded and told as campaign events.
+nothing implausible, never twice; what happened recorded and told as campaign events. A model
+that verification then finds no better than the old one is not left on the arm: the model the
+arm held before the campaign is written back (``put_back``).
 
 The model written is the one identified: the 23 parameters and the joint effects, those the
 plan's ``calibration.model`` identifies as identified and the others as the arm held them (the
@@ -10,6 +12,7 @@ from __future__ import annotations
 
 import zlib
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -51,10 +54,20 @@ def write_back(
     model = ArmModel(result.parameters, result.effects)
     mode = plan.write_back.mode
     gain = improvement(result)
-    written_before = [m for m in earlier_parameters if m.get("action") == "write"]
-    if mode == "apply" and written_before:
+    changes = [m for m in earlier_parameters if m.get("action") in ("write", "restore")]
+    if mode == "apply" and changes and changes[-1]["action"] == "restore":
+        # An earlier run wrote it, verification rejected it and the old model went back:
+        # the same poses give the same model, so it is not written again.
+        outcome.rejected = "an earlier run of this campaign wrote it and verification rejected it"
+        outcome.put_back = True
+        outcome.message = (
+            f"{outcome.rejected}: the model the arm held before the campaign was written back "
+            "(params-before.yaml); it is not written again"
+        )
+        event("model-rejected", outcome.message)
+    elif mode == "apply" and changes:
         # The same poses give the same result: an earlier run of this campaign wrote it.
-        model = _recorded_model(written_before[-1])
+        model = _recorded_model(changes[-1])
         outcome.written = True
         event("written", "parameters already written by an earlier run")
     elif mode == "apply" and gain >= plan.write_back.min_improvement:
@@ -99,6 +112,47 @@ def write_back(
             "would write: " + ", ".join(f"{n} {v:+.5f}" for n, v in diff.items()),
         )
     return model
+
+
+def put_back(
+    arm: Arm,
+    backup: Path,
+    rec: CampaignRecorder,
+    before: ArmModel,
+    outcome: Outcome,
+    event: Callable[[str, str], None],
+) -> bool:
+    """After verification: if the model written misses the targets by more than the one the
+    arm held before the campaign (``before``, saved in ``backup``: params-before.yaml), beyond
+    the measurement's scatter (``Verification.worse``), write that one back, all or nothing,
+    and say so (``outcome.rejected``, ``put_back``, ``message``). Returns whether the written
+    model was rejected."""
+    v = outcome.verification
+    if not outcome.written or v is None or not v.worse("new", "old"):
+        return False
+    outcome.rejected = (
+        f"verification: the new model's mean error {v.mean('new'):.4f} mm is worse than the old "
+        f"model's {v.mean('old'):.4f} mm"
+    )
+    try:  # the same id `katanad params restore` of the backup gives
+        stored = arm.write_model(
+            before.params, zlib.crc32(backup.read_bytes()), effects=before.effects
+        )
+    except (ModelWriteError, OSError) as exc:
+        outcome.message = (
+            f"{outcome.rejected}; writing back the model the arm held before the campaign "
+            f"failed: {exc}"
+        )
+        event("restore-failed", outcome.message)
+        return True
+    rec.write("/arm/parameters", payloads.arm_parameters("restore", stored))
+    outcome.written, outcome.put_back = False, True
+    outcome.message = (
+        f"{outcome.rejected}: the model the arm held before the campaign ({backup.name}) was "
+        "written back, verified by read-back and stored"
+    )
+    event("model-rejected", outcome.message)
+    return True
 
 
 def _recorded_model(message: dict[str, Any]) -> ArmModel:

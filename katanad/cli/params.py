@@ -30,7 +30,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
 
-from katanad.arm.backends import arm_for
+from katanad.arm.backends import arm_for, check_model_writable
 from katanad.arm.interface import StoredModel
 from katanad.campaign.hardware import arm_settings
 from katanad.campaign.lock import RobotLock
@@ -96,6 +96,7 @@ def _read(args: argparse.Namespace, plan: Plan) -> int:
 def _write(args: argparse.Namespace, plan: Plan) -> int:
     params, effects = read_model_file(args.file)
     check_writable(params, str(args.file), effects)
+    check_model_writable(plan.bus)  # before connecting: a KNI arm's files, their directory
     command = f"katanad params {args.action}"
     received: list[int] = []
     with (

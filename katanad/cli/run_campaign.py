@@ -37,6 +37,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("--resume", type=Path, metavar="DIR", help="continue the campaign in DIR")
     p.add_argument(
+        "--skip-check",
+        action="store_true",
+        help="measure without the arm check first (katanad check; the report says so)",
+    )
+    p.add_argument(
         "--daemon",
         action="store_true",
         help="submit the plan to a running `katanad serve` and follow the campaign there",
@@ -124,6 +129,7 @@ def run_locally(
             "stop": stop,
             "progress": _Terminal(),
             "iso9283_only": iso9283_only,
+            "skip_check": getattr(args, "skip_check", False),
         }
         campaign = (
             Campaign.resume(directory, **kwargs)
@@ -131,11 +137,16 @@ def run_locally(
             else Campaign(plan, directory, **kwargs)
         )
         if args.resume and campaign.finished():
+            failure = campaign.failure()
+            state = "already done" if failure is None else "already ended (failed)"
             print(
-                f"campaign {campaign.campaign_id}: already done, nothing to resume; "
+                f"campaign {campaign.campaign_id}: {state}, nothing to resume; "
                 f"report: {directory / 'report.md'}"
             )
-            return EXIT_OK
+            if failure is None:
+                return EXIT_OK
+            print(f"katanad {command}: failed: {failure}", file=sys.stderr)
+            return EXIT_FAULT
         outcome = campaign.run()
     finally:
         telemetry.close()
@@ -167,7 +178,8 @@ def run_locally(
         print(f"report: {report if report.exists() else 'none (the test did not end)'}")
     else:
         print(f"written to the arm: {_written_text(outcome)}; report: {shown}")
-    if outcome.write_failure is not None and not outcome.write_failure.unchanged:
+    left_changed = outcome.write_failure is not None and not outcome.write_failure.unchanged
+    if left_changed or (outcome.rejected is not None and not outcome.put_back):
         print(
             "katanad run-campaign: to put back the set the arm held before the campaign: "
             + restore_command(directory / "params-before.yaml", directory / "plan.yaml"),
@@ -178,12 +190,27 @@ def run_locally(
     print(f"katanad {command}: {outcome.status}: {outcome.message}", file=sys.stderr)
     if stop.is_set() or outcome.status == "interrupted":
         print(f"resume with: katanad {command} {args.plan} --resume {directory}", file=sys.stderr)
+    elif outcome.write_failure is not None:
+        # The measurements and the calibration are kept: a resume only writes back again.
+        print(
+            f"katanad {command}: once the write-back's cause is fixed, retry it with: "
+            f"katanad {command} {args.plan} --resume {directory} (it writes back, verifies and "
+            "reports again; nothing is measured again)",
+            file=sys.stderr,
+        )
     return EXIT_OK if stop.is_set() else EXIT_FAULT
 
 
 def _written_text(outcome: Outcome) -> str:
     """Never "no" for an arm a failed write-back left holding part of the new set."""
     failure = outcome.write_failure
+    if outcome.rejected is not None:
+        if outcome.put_back:
+            return (
+                "no: written, then REJECTED by verification and the model the arm held before "
+                "the campaign written back"
+            )
+        return "yes, REJECTED by verification, and NOT put back: the arm holds the rejected model"
     if outcome.written:
         return "yes"
     if failure is None:
