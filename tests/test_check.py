@@ -95,7 +95,7 @@ def test_a_sound_arm_passes_and_the_registration_finds_the_tracker(tmp_path: Pat
     [
         ("reversed", {"wiring": {"reversed": [4]}}, "| 4 | 1"),  # joint 4's row, ~170 deg
         ("zero", {"wiring": {"zero_offset_deg": [0, 22, 0, 0, 0]}}, "its zero is +2"),
-        ("scale", {"wiring": {"encoder_scale": [1, 1, 1.05, 1, 1]}}, "turns 1.05"),
+        ("scale", {"wiring": {"encoder_scale": [1, 1, 1.05, 1, 1]}}, "a wrong encoder scale"),
         ("noise", {"tracker": {"noise_mm": 0.5}}, "the tracker saw the target in"),
         ("tool", {"parameters": {"d6": 230.0}}, "the plan's tool 200 mm (more than 10 mm off)"),
     ],
@@ -118,6 +118,8 @@ def test_a_miswired_arm_is_refused_naming_the_joint_and_the_cause(
         assert "joints" not in report  # the joints were not moved
     if name == "tool":
         assert report["tool_length_mm"] == pytest.approx(230.0, abs=1.0)
+    if name == "scale":  # measured as it is, to the tracker's noise
+        assert report["joints"]["3"]["scale"] == pytest.approx(1.05, abs=0.005)
 
 
 @pytest.mark.parametrize("kni", [False, True], ids=["canopen", "kni"])
