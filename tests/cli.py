@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import resource
 import signal
 import subprocess
 import sys
@@ -14,8 +15,17 @@ from katanad.recording.reader import read_recording
 
 
 def run_katanad(
-    *args: str, timeout: float = 120, env: Mapping[str, str] | None = None
+    *args: str,
+    timeout: float = 120,
+    env: Mapping[str, str] | None = None,
+    address_space: int | None = None,
 ) -> subprocess.CompletedProcess[str]:
+    """``katanad ARGS`` as a subprocess; ``address_space`` (bytes) caps its memory."""
+
+    def cap() -> None:
+        assert address_space is not None
+        resource.setrlimit(resource.RLIMIT_AS, (address_space, address_space))
+
     return subprocess.run(
         [sys.executable, "-m", "katanad", *args],
         capture_output=True,
@@ -23,6 +33,7 @@ def run_katanad(
         timeout=timeout,
         check=False,
         env=None if env is None else dict(env),
+        preexec_fn=None if address_space is None else cap,
     )
 
 

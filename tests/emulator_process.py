@@ -112,3 +112,20 @@ def emulator_process(
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+def write_back_plan(emulator: EmulatorProcess, robot: str, config: str) -> dict[str, Any]:
+    """A 40-pose plan for the emulated controller whose write-back is under test (the arm
+    check off: it has its own tests), the arm's KNI configuration at ``config``."""
+    return {
+        "robot": robot,
+        "bus": {"kind": "kni", "host": "127.0.0.1", "port": emulator.kni_port, "config": config},
+        "tracker": {"protocol": "ndi", "host": "127.0.0.1", "port": emulator.tracker_port},
+        "poses": {"count": 40, "seed": 4},
+        "motion": {"settle_s": 0},
+        "sampling": {"frames": 10, "min_frames": 8},
+        "write_back": {"mode": "apply"},
+        "verification": {"count": 8},
+        "check": {"enabled": False},
+        "zenoh": {"enabled": False},
+    }

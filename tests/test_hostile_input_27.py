@@ -12,9 +12,7 @@ connect" (exit 1).
 from __future__ import annotations
 
 import os
-import resource
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -38,18 +36,7 @@ ADDRESS_SPACE = 2 << 30
 
 def bounded_katanad(*args: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:
     """``katanad ARGS`` as ``run_katanad`` runs it, its address space capped at ADDRESS_SPACE."""
-
-    def cap() -> None:
-        resource.setrlimit(resource.RLIMIT_AS, (ADDRESS_SPACE, ADDRESS_SPACE))
-
-    return subprocess.run(
-        [sys.executable, "-m", "katanad", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        check=False,
-        preexec_fn=cap,
-    )
+    return run_katanad(*args, timeout=timeout, address_space=ADDRESS_SPACE)
 
 
 def refused(done: subprocess.CompletedProcess[str], *parts: str) -> None:

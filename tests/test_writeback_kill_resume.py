@@ -34,7 +34,7 @@ import numpy as np
 import pytest
 import yaml
 from cli import run_katanad
-from emulator_process import EmulatorProcess, emulator_process
+from emulator_process import EmulatorProcess, emulator_process, write_back_plan
 from model_write import at_model_request, observe, socketcand_plan, targets
 from tcp_cut import CutPoint, CuttableLink
 
@@ -68,19 +68,7 @@ def _kni_plan(emulator: EmulatorProcess, folder: Path, robot: str) -> Path:
     stock one in ``folder`` (never written: no model file)."""
     folder.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(KNI_CONFIG, folder / "katana450.cfg")
-    doc = {
-        "robot": robot,
-        "bus": {"kind": "kni", "host": "127.0.0.1", "port": emulator.kni_port,
-                "config": "katana450.cfg"},
-        "tracker": {"protocol": "ndi", "host": "127.0.0.1", "port": emulator.tracker_port},
-        "poses": {"count": 40, "seed": 4},
-        "motion": {"settle_s": 0},
-        "sampling": {"frames": 10, "min_frames": 8},
-        "write_back": {"mode": "apply"},
-        "verification": {"count": 8},
-        "check": {"enabled": False},  # the write-back is under test; the arm check has its own
-        "zenoh": {"enabled": False},
-    }  # fmt: skip
+    doc = write_back_plan(emulator, robot, "katana450.cfg")
     path = folder / "plan.yaml"
     path.write_text(yaml.safe_dump(doc), encoding="utf-8")
     return path

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-from emulator_process import EmulatorProcess, emulator_process
+from emulator_process import EmulatorProcess, emulator_process, write_back_plan
 
 from katanad.arm.kni_store import KniStore, default_model_path
 from katanad.interchange.params import write_parameters
@@ -52,19 +52,7 @@ def _lab(emulator: EmulatorProcess, lab: Path, robot: str) -> Path:
     """The plan and the arm's configuration (a copy of the stock one) in ``lab``."""
     config = lab / "katana450.cfg"
     shutil.copyfile(KNI_CONFIG, config)
-    doc: dict[str, Any] = {
-        "robot": robot,
-        "bus": {"kind": "kni", "host": "127.0.0.1", "port": emulator.kni_port,
-                "config": str(config)},
-        "tracker": {"protocol": "ndi", "host": "127.0.0.1", "port": emulator.tracker_port},
-        "poses": {"count": 40, "seed": 4},
-        "motion": {"settle_s": 0},
-        "sampling": {"frames": 10, "min_frames": 8},
-        "write_back": {"mode": "apply"},
-        "verification": {"count": 8},
-        "check": {"enabled": False},  # the write-back is under test; the arm check has its own
-        "zenoh": {"enabled": False},
-    }  # fmt: skip
+    doc = write_back_plan(emulator, robot, str(config))
     plan = lab / "plan.yaml"
     plan.write_text(yaml.safe_dump(doc), encoding="utf-8")
     return plan
