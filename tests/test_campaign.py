@@ -38,8 +38,8 @@ def test_campaign_measures_every_pose_changes_all_joints_and_writes_back(tmp_pat
     for name in (
         "report.md",
         "result.json",
-        "errors.png",
-        "influence.png",
+        "errors.svg",
+        "influence.svg",
         "params-before.yaml",
         "plan.yaml",
     ):

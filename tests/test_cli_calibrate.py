@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 from pathlib import Path
+from xml.etree import ElementTree
 
 import numpy as np
 import pytest
@@ -83,6 +84,8 @@ def _bad(tmp_path: Path, text: str) -> subprocess.CompletedProcess[str]:
     path.write_text(text, encoding="utf-8")
     return run_katanad("calibrate", str(path))
 
+
+SVG = "{http://www.w3.org/2000/svg}"
 
 GOOD_ROW = "10,20,30,-40,50,300,-200,100"
 
@@ -181,7 +184,7 @@ def test_bad_start_parameters_file_is_refused(tmp_path: Path, csv_file: Path) ->
 
 
 def test_influence_json_and_plot(tmp_path: Path) -> None:
-    plot = tmp_path / "influence.png"
+    plot = tmp_path / "influence.svg"
     done = run_katanad("influence", "--json", "--plot", str(plot))
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
@@ -189,7 +192,15 @@ def test_influence_json_and_plot(tmp_path: Path) -> None:
     assert list(report["influence"]) == list(PARAMETER_NAMES)
     assert report["influence"]["a2"] == pytest.approx({"mean": 0.1, "max": 0.1})
     assert report["influence"]["theta2"]["max"] > report["influence"]["theta2"]["mean"] > 0.1
-    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    bars = ElementTree.parse(plot).getroot().findall(f".//{SVG}g[@class='bars']/{SVG}rect")
+    assert len(bars) == len(PARAMETER_NAMES)
+
+
+def test_influence_refuses_a_plot_it_cannot_draw_before_doing_the_work(tmp_path: Path) -> None:
+    done = run_katanad("influence", "--plot", str(tmp_path / "influence.png"))
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert "--plot " in done.stderr and "name a .svg file" in done.stderr
+    assert done.stdout == "" and not (tmp_path / "influence.png").exists()
 
 
 def test_influence_over_a_pose_csv(tmp_path: Path) -> None:

@@ -84,8 +84,8 @@ def _assert_reported(directory: Path, stdout: str, written: str, ended: str) -> 
     recording = read_recording(*sorted(directory.glob("campaign-*.mcap")))
     assert "finished" not in [e["kind"] for e in recording.topic("/campaign/events")]
     assert "## Verification" not in report
-    # Drawn by the resume: plots take seconds, and a stop is answered within two.
-    assert "Plots: not drawn" in report and not (directory / "errors.png").exists()
+    # The plots are drawn even so: SVG takes milliseconds, inside the 2 s a stop is answered in.
+    assert "[`errors.svg`](errors.svg)" in report and (directory / "errors.svg").is_file()
     return report
 
 
@@ -114,7 +114,7 @@ def test_sigterm_during_the_write_back_still_leaves_the_report_and_resume_verifi
     result = json.loads((directory / "result.json").read_text(encoding="utf-8"))
     assert "ended" not in result["campaign"] and set(result["verification"]) == {"new", "old"}
     assert "**Ended" not in (directory / "report.md").read_text(encoding="utf-8")
-    assert (directory / "errors.png").is_file()
+    assert (directory / "errors.svg").is_file()
 
 
 @pytest.mark.parametrize(

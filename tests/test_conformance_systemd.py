@@ -128,7 +128,7 @@ SANDBOX = textwrap.dedent(
 
 
 def test_a_campaign_runs_under_memory_deny_write_execute_and_proc_subset(tmp_path: Path) -> None:
-    """numpy, scipy, matplotlib (the report's plots), canopen, mcap and a Zenoh session: all of
+    """numpy, the report's plots, canopen, mcap and a Zenoh session: all of
     katanad's native code runs with W+X memory refused and only /proc/<pid> visible."""
     unshare = shutil.which("unshare")
     assert unshare is not None
@@ -165,4 +165,4 @@ def test_a_campaign_runs_under_memory_deny_write_execute_and_proc_subset(tmp_pat
     assert done.stdout.startswith("sandbox in force\n")
     (campaign,) = (tmp_path / "out").iterdir()
     assert json.loads((campaign / "result.json").read_text())["calibration"]["poses"] > 0
-    assert sorted(p.name for p in campaign.glob("*.png"))
+    assert sorted(p.name for p in campaign.glob("*.svg")) == ["errors.svg", "influence.svg"]

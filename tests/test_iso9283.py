@@ -84,7 +84,7 @@ def test_the_iso9283_command_reports_ap_and_rp_as_the_standard_defines_them(
     np.testing.assert_allclose(commanded[0], commanded[1:].mean(axis=0), atol=1e-9)
     normal = np.cross(commanded[2] - commanded[1], commanded[4] - commanded[1])
     assert np.abs((commanded - commanded[1]) @ normal).max() < 1e-6 * np.linalg.norm(normal)
-    assert (directory / "iso9283.png").stat().st_size > 0
+    assert (directory / "iso9283.svg").stat().st_size > 0
     report = (directory / "report.md").read_text(encoding="utf-8")
     assert "| pose | AP_P mm |" in report and "| P5 |" in report
 

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 from pathlib import Path
+from xml.etree import ElementTree
 
 import numpy as np
 import pytest
@@ -371,19 +373,36 @@ def test_the_json_carries_exactly_the_iso_characteristics() -> None:
     assert all(type(v) is float for v in document["barycentre_mm"])  # type: ignore[union-attr]
 
 
+SVG = "{http://www.w3.org/2000/svg}"
+
+
 # -- the figure -------------------------------------------------------------------------------
 
 
-def test_the_plot_writes_a_png(tmp_path: Path) -> None:
+def test_the_plot_draws_each_pose_s_ap_arrow_and_rp_circle_to_one_scale(tmp_path: Path) -> None:
     names, commanded, commanded_abc, attained, attained_abc = _five_pose_test(30)
     result = metrology.iso_characteristics(names, commanded, commanded_abc, attained, attained_abc)
-    path = tmp_path / "iso9283.png"
+    path = tmp_path / "iso9283.svg"
     plot_iso9283(
         path,
         result,
         {name: attained[:, i] for i, name in enumerate(names)},
         "ISO 9283 on the emulator, 30 cycles",
     )
-    data = path.read_bytes()
-    assert data.startswith(b"\x89PNG\r\n\x1a\n")
-    assert len(data) > 10_000
+    axes = ElementTree.parse(path).getroot().findall(f"{SVG}g[@class='axes']")
+    assert [a.get("data-title", "").split("\n")[0] for a in axes] == [
+        f"{name} {view}" for name in names for view in ("top view", "side view")
+    ]
+    for a, (name, view) in zip(axes, [(n, v) for n in names for v in (0, 1)], strict=True):
+        pose = result[name]
+        (cloud,) = a.findall(f"{SVG}g[@data-label='attained']")
+        assert len(cloud) == 30
+        # One scale on both axes: the RP circle's radius against the AP arrow's length in
+        # pixels is RP against the barycentre's offset seen in this view (x-y, then x-z).
+        (circle,) = a.findall(f"{SVG}circle[@class='circle']")
+        (arrow,) = a.findall(f"{SVG}path[@class='arrow']")
+        xa, ya, xb, yb = map(float, re.findall(r"-?[\d.]+", arrow.get("d", ""))[:4])
+        offset = (pose.barycentre_mm - pose.commanded_mm)[[0, 1 + view]]
+        assert float(circle.get("r", "")) / np.hypot(xb - xa, yb - ya) == pytest.approx(
+            pose.RP_mm / np.hypot(*offset), rel=0.02
+        )

@@ -131,10 +131,10 @@ def plot(
         }
     )
     plot_pose_errors(
-        out / "error_per_pose.png", series, "held-out pose (sorted by error before calibration)"
+        out / "error_per_pose.svg", series, "held-out pose (sorted by error before calibration)"
     )
-    plot_influence(influence(calibration.q_deg), out / "influence.png", len(calibration))
-    print(f"plots written to {out}/error_per_pose.png and {out}/influence.png")
+    plot_influence(influence(calibration.q_deg), out / "influence.svg", len(calibration))
+    print(f"plots written to {out}/error_per_pose.svg and {out}/influence.svg")
 
 
 def main() -> int:

@@ -55,6 +55,7 @@ from katanad.kinematics.inverse import inverse_kinematics
 from katanad.kinematics.model import NOMINAL, ArmModel, FloatArray
 from katanad.metrology.iso9283 import PoseCharacteristics, abc_deg, iso_characteristics
 from katanad.plan import Plan
+from katanad.plots import plot_iso9283
 from katanad.poses.iso9283 import Cube, largest_cube
 from katanad.poses.iso_test_poses import (
     IsoPoses,
@@ -76,7 +77,7 @@ def iso9283_file(model: str) -> str:
 
 
 def iso9283_plot(model: str) -> str:
-    return "iso9283.png" if model == STORED else f"iso9283-{model}.png"
+    return "iso9283.svg" if model == STORED else f"iso9283-{model}.svg"
 
 
 @dataclass(frozen=True)
@@ -278,8 +279,6 @@ def write_iso_outputs(
     directory: Path, test: IsoTest, records: Sequence[dict[str, Any]]
 ) -> dict[str, Any]:
     """The test's result file and plot from its records; returns the result document."""
-    from katanad.plots import plot_iso9283  # matplotlib: only when drawing
-
     results = iso_results(test, records)
     doc = test.document(results)
     (directory / iso9283_file(test.model)).write_text(

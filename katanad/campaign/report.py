@@ -25,6 +25,8 @@ from katanad.kinematics.model import (
     parameters_to_mapping,
 )
 from katanad.plan import Plan
+from katanad.plots import BLUE, RED, plot_influence, plot_pose_errors
+from katanad.svg import Style
 from katanad.tables import calibration_report
 
 if TYPE_CHECKING:
@@ -57,8 +59,8 @@ def write_report(
 ) -> None:
     """The report of a calibrated campaign (``outcome.result``), its ``events`` so far.
     ``write_back_message`` is given when the campaign was cut short after calibrating: what the
-    write-back had said by then, ``outcome.status`` and ``message`` saying how it ended. Such a
-    report has no plots: drawing them takes seconds, and a stop is answered within 2 s."""
+    write-back had said by then, ``outcome.status`` and ``message`` saying how it ended. The
+    plots are drawn either way: SVG, in milliseconds, well inside the 2 s a stop is answered in."""
     result = outcome.result
     assert result is not None
     said = outcome.message if write_back_message is None else write_back_message
@@ -160,13 +162,10 @@ def write_report(
             else "."
         ),
         "",
-        "Plots: `influence.png`, `errors.png`."
-        if write_back_message is None
-        else "Plots: not drawn (the campaign was cut short; its resume draws them).",
+        "Plots: [`influence.svg`](influence.svg), [`errors.svg`](errors.svg).",
     ]
     (directory / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
-    if write_back_message is None:
-        _plots(directory, data, split, before, result.vector)
+    _plots(directory, data, split, before, result.vector)
 
 
 def _approach_text(plan: Plan) -> str:
@@ -364,9 +363,7 @@ def _plots(
     before: ArmModel,
     after: FloatArray,
 ) -> None:
-    from katanad.plots import plot_influence, plot_pose_errors  # matplotlib: only when drawing
-
-    plot_influence(influence(data.q_deg, before.params), directory / "influence.png", len(data))
+    plot_influence(influence(data.q_deg, before.params), directory / "influence.svg", len(data))
     held = np.array(split) == "valid"
     x = np.arange(len(data))
     e0 = np.linalg.norm(residuals(data, extend(before.params, effects=before.effects)), axis=1)
@@ -377,8 +374,8 @@ def _plots(
         "after (held out)": (x[held], e1[held]),
     }
     styles = {
-        "before": {"marker": ".", "linestyle": "none", "color": "black"},
-        "after (calibration poses)": {"marker": ".", "linestyle": "none", "color": "#4c72b0"},
-        "after (held out)": {"marker": "o", "linestyle": "none", "color": "#c44e52", "mfc": "none"},
+        "before": Style("black", "."),
+        "after (calibration poses)": Style(BLUE, "."),
+        "after (held out)": Style(RED, "o"),
     }
-    plot_pose_errors(directory / "errors.png", series, "pose (measuring order)", styles)
+    plot_pose_errors(directory / "errors.svg", series, "pose (measuring order)", styles)

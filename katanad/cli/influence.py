@@ -8,8 +8,10 @@ from pathlib import Path
 
 from katanad.arm.coding import STOCK_LIMITS_DEG
 from katanad.calibration.influence import influence
+from katanad.errors import InputError
 from katanad.interchange.csv import read_joint_angles
 from katanad.kinematics.model import PARAMETER_NAMES
+from katanad.plots import plot_influence
 from katanad.poses.iso9283 import WorkspaceLimits, cube_poses
 
 
@@ -23,11 +25,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument(
         "--json", action="store_true", help="print {poses, influence: {name: {mean, max}}}"
     )
-    p.add_argument("--plot", type=Path, help="write the bar chart (PNG)")
+    p.add_argument("--plot", type=Path, help="write the bar chart (SVG, a .svg file)")
     p.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.plot is not None and args.plot.suffix.lower() != ".svg":
+        # Checked first: a wrong name found after the work would waste it.
+        raise InputError(f"--plot {args.plot}: katanad draws its figures as SVG; name a .svg file")
     if args.poses:
         q = read_joint_angles(args.poses, STOCK_LIMITS_DEG)
     else:
@@ -41,7 +46,5 @@ def run(args: argparse.Namespace) -> int:
         for name, m, x in zip(PARAMETER_NAMES, result.mean_mm, result.max_mm, strict=True):
             print(f"{name:<10}{m:>10.4f}{x:>10.4f}")
     if args.plot is not None:
-        from katanad.plots import plot_influence  # matplotlib only when a figure is asked for
-
         plot_influence(result, args.plot, int(q.shape[0]))
     return 0
