@@ -245,12 +245,14 @@ def residual_scene(
     predicted_mm: FloatArray,
     model: str,
     stamp: float | None = None,
+    anew: bool = False,
 ) -> Payload:
     """``foxglove.SceneUpdate`` of the residuals: per measured pose (entity ``pose-<index>``, frame
     ``base``) a 4 mm sphere at the measured point, an arrow from it towards the prediction of
     ``model`` (``before``: the model the arm held; ``after``: the calibrated one), its length
     ``RESIDUAL_SCALE`` times the residual, and the residual in mm as text. Vectorised: the
-    rotations of all arrows in one batch."""
+    rotations of all arrows in one batch. ``anew``: every earlier marker deleted first (a
+    viewer applies the deletions before the entities)."""
     now = _time(time.time() if stamp is None else stamp)
     measured = np.asarray(measured_mm, dtype=float).reshape(-1, 3)
     residual = np.asarray(predicted_mm, dtype=float).reshape(-1, 3) - measured
@@ -281,7 +283,8 @@ def residual_scene(
                        "billboard": True, "font_size": 12.0, "scale_invariant": True,
                        "color": _WHITE, "text": f"{length:.3f} mm"}],
         })  # fmt: skip
-    return {"deletions": [], "entities": entities}
+    deletions = [{"timestamp": now, "type": 1, "id": ""}] if anew else []  # 1: ALL
+    return {"deletions": deletions, "entities": entities}
 
 
 def residuals(pose_indices: Sequence[int], residual_mm: FloatArray, model: str) -> Payload:

@@ -10,12 +10,17 @@ where it is told. Sessions are closed by their owner in ``finally`` (``close()``
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping, Sequence
-from typing import Any, Protocol
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Protocol
 
 import zenoh
 
 from katanad.errors import FaultError, InputError
+
+if TYPE_CHECKING:
+    from katanad.arm.interface import JointState
 
 
 def key(robot: str, suffix: str) -> str:
@@ -125,3 +130,26 @@ class CampaignTelemetry:
         for publisher in self._publishers.values():
             publisher.undeclare()
         self._publishers.clear()
+
+
+#: How often ``moving_joints`` publishes the arm's joints during a move: enough for a 3D view to
+#: follow the arm, few enough to cost nothing beside the driver's own polling.
+MOVING_JOINTS_HZ = 10.0
+
+
+def moving_joints(
+    telemetry: CampaignTelemetry, rate_hz: float = MOVING_JOINTS_HZ
+) -> Callable[[JointState], None]:
+    """An ``on_state`` for moves: publishes ``state/joints`` (Zenoh, the live view) at most
+    ``rate_hz`` times a second while the arm moves."""
+    from katanad import payloads  # the arm's types: only for a campaign, not for every command
+
+    last = [-math.inf]
+
+    def publish(state: JointState) -> None:
+        now = time.monotonic()
+        if now - last[0] >= 1.0 / rate_hz:
+            last[0] = now
+            telemetry.publish("state/joints", payloads.joint_state(state))
+
+    return publish

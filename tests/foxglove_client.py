@@ -93,3 +93,19 @@ def matrix(transform: dict[str, Any]) -> np.ndarray:
     out[:3, :3] = matrix_of(np.array([r["w"], r["x"], r["y"], r["z"]]))
     out[:3, 3] = [1000.0 * t["x"], 1000.0 * t["y"], 1000.0 * t["z"]]
     return out
+
+
+def fetch_asset(ws: ClientConnection, uri: str, request_id: int) -> tuple[bool, bytes]:
+    """``fetchAsset``; the reply (opcode 0x04: u32 request id, u8 status 0 ok / 1 error, u32
+    error length, the error, the data) as (found, data or the error's text). Message data
+    that arrives meanwhile is passed over."""
+    ws.send(json.dumps({"op": "fetchAsset", "uri": uri, "requestId": request_id}))
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        frame = ws.recv(timeout=10)
+        if isinstance(frame, bytes) and frame[0] == 0x04:
+            got_id, status, length = struct.unpack_from("<IBI", frame, 1)
+            assert got_id == request_id
+            error, data = frame[10 : 10 + length], frame[10 + length :]
+            return (True, data) if status == 0 else (False, error)
+    raise AssertionError(f"no fetchAsset reply for {uri}")

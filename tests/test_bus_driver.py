@@ -18,7 +18,7 @@ from katanad.arm.coding import (
     link_records,
     model_to_counts,
 )
-from katanad.arm.interface import StoredModel
+from katanad.arm.interface import JointState, StoredModel
 from katanad.drivers.errors import DriverInputError
 from katanad.drivers.katana import cia402 as co
 from katanad.drivers.katana.arm import KatanaArm
@@ -132,6 +132,39 @@ def test_move_in_emulated_time_arrives_together(make_rig: RigFactory) -> None:
     assert state.target_reached
     assert rig.emulator.clock.now() >= records[0].start + max(r.duration for r in records)
     np.testing.assert_allclose(state.q_deg, TARGET, atol=0.02)
+
+
+def test_a_move_tells_each_state_it_polls_on_the_way(make_rig: RigFactory) -> None:
+    rig = make_rig(speed=40.0)
+    arm = rig.connect()
+    start = arm.read_positions().q_deg
+    seen: list[JointState] = []
+    arrived = arm.move_to(TARGET, on_state=seen.append)
+    assert len(seen) >= 2 and not seen[0].target_reached  # told while moving, not only at the end
+    np.testing.assert_array_equal(seen[-1].counts, arrived.counts)
+    low, high = np.minimum(start, TARGET) - 0.05, np.maximum(start, TARGET) + 0.05
+    assert all(np.all((low <= s.q_deg) & (s.q_deg <= high)) for s in seen)  # on the way
+
+
+def test_an_on_state_that_raises_leaves_the_arm_holding(make_rig: RigFactory) -> None:
+    rig = make_rig(speed=40.0)
+    arm = rig.connect()
+
+    def broken(_state: JointState) -> None:
+        raise RuntimeError("a viewer's bug")
+
+    with pytest.raises(RuntimeError, match="a viewer's bug"):
+        arm.move_to(TARGET, on_state=broken)
+    assert all(rig.emulator.drives[j].state == "quick_stop" for j in co.JOINT_NODES)
+    deadline = time.monotonic() + 5.0
+    held = arm.read_positions().counts
+    while True:  # braking to rest at the quick-stop deceleration
+        time.sleep(0.1)
+        if np.array_equal(now := arm.read_positions().counts, held):
+            break
+        assert time.monotonic() < deadline, now
+        held = now
+    assert not np.allclose(counts_to_model(held), TARGET, atol=1.0)  # stopped on the way
 
 
 def test_out_of_limit_target_is_refused_before_anything_moves(rig: Rig, arm: CanopenArm) -> None:

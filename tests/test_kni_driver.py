@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from stock_arm import AT_THE_STOPS
 
+from katanad.arm.interface import JointState
 from katanad.arm.kni_arm import KniArm
 from katanad.arm.kni_store import KniStore
 from katanad.drivers.emulator.arm import ArmEmulator
@@ -133,6 +134,30 @@ def test_a_collision_holds_the_arm_and_names_the_joint(config: Path) -> None:
         arm.recover()
         state = arm.move_to(TARGET)
         assert np.allclose(state.q_deg, TARGET, atol=0.1)
+
+
+def test_a_move_tells_each_state_it_polls_and_one_that_raises_leaves_the_arm_holding(
+    config: Path,
+) -> None:
+    settings = ArmSettings(velocity_deg_s=60.0)
+    with _connected(config, 4.0, AT_THE_STOPS, settings) as (_, _, arm):
+        seen: list[JointState] = []
+        arrived = arm.move_to(TARGET, on_state=seen.append)
+        assert len(seen) >= 2 and not seen[0].holding  # told while moving, not only at the end
+        np.testing.assert_array_equal(seen[-1].counts, arrived.counts)
+
+        def broken(_state: JointState) -> None:
+            raise RuntimeError("a viewer's bug")
+
+        with pytest.raises(RuntimeError, match="a viewer's bug"):
+            arm.move_to(np.array(AT_THE_STOPS), on_state=broken)
+        deadline = time.monotonic() + 5.0
+        while not (held := arm.read_positions()).holding:  # frozen where it was
+            assert time.monotonic() < deadline, held
+            time.sleep(0.05)
+        time.sleep(0.2)
+        assert np.array_equal(arm.read_positions().counts, held.counts)
+        assert not np.allclose(held.q_deg, AT_THE_STOPS, atol=1.0)  # stopped on the way
 
 
 def test_a_halt_from_another_thread_stops_a_move_and_latches(config: Path) -> None:

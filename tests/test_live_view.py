@@ -178,6 +178,10 @@ def test_a_client_sees_the_campaign_channels_frames_residuals_and_urdf(tmp_path:
     (value,) = [p["value"] for p in reply["parameters"] if p["name"] == "/robot_description"]
     assert urdf_body(value) == urdf_body(urdf_file.read_text(encoding="utf-8"))
     assert got.topic("/robot_description")[-1]["data"] == value
+    # What the client was shown is what the recording holds: replayed, the campaign looks alike.
+    assert recording.topic("/robot_description")[-1] == got.topic("/robot_description")[-1]
+    assert recording.topic("/campaign/residuals")[-1] == scenes[-1]
+    assert recording.topic("/campaign/residual_mm")[-1] == got.topic("/campaign/residual_mm")[-1]
     assert got.topic("/campaign/events")[-1]["kind"] == "finished"
 
 

@@ -15,20 +15,42 @@ from typing import Any
 
 import pytest
 import zenoh
-from foxglove_client import Received, handshake, open_client
+from foxglove_client import Received, fetch_asset, handshake, open_client
 from netutil import free_port
 from service_fixtures import Service, ask, plan_text, start_service, stop_service, wait_idle
 
 from katanad.interchange.urdf import LINK_NAMES
+from katanad.kinematics.katana_description import MESH_URIS
 from katanad.telemetry import session_config
 
 PORT = free_port()
+#: The mesh the test's share directory lacks.
+ABSENT = MESH_URIS[3]
+
+
+def mesh_bytes(uri: str) -> bytes:
+    """A mesh file of the test's own (an empty ASCII STL solid named after the URI)."""
+    return f"solid {uri}\nendsolid {uri}\n".encode()
+
+
+def ros_share(root: Path) -> Path:
+    """A ROS share directory holding katana_description's meshes, all but ``ABSENT``, and a
+    file beside the package that no URI names."""
+    share = root / "share"
+    for uri in MESH_URIS:
+        path = share / uri.removeprefix("package://")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if uri != ABSENT:
+            path.write_bytes(mesh_bytes(uri))
+    (share / "secret.txt").write_text("not an asset", encoding="utf-8")
+    return share
 
 
 @pytest.fixture(scope="module")
 def live_service() -> Iterator[Service]:
     workdir = Path(tempfile.mkdtemp(prefix="katanad-live-"))
-    service = start_service(workdir, hardware={"live": {"enabled": True, "port": PORT}})
+    live = {"enabled": True, "port": PORT, "assets": str(ros_share(workdir))}
+    service = start_service(workdir, hardware={"live": live})
     try:
         yield service
     finally:
@@ -89,3 +111,30 @@ def test_a_campaign_the_service_runs_is_on_the_live_view(
     assert len(got.topic("/campaign/poses")) >= 3
     assert got.topic("/campaign/residuals")  # a marker per measured pose as it comes
     assert wait_idle(session, timeout_s=60)["campaign"]["last"]["status"] == "done"
+
+
+def test_the_meshes_the_urdf_names_are_served_from_the_share_directory_and_nothing_else(
+    live_service: Service,
+) -> None:
+    with open_client(PORT) as ws:
+        info = json.loads(ws.recv(timeout=10))
+        assert "assets" in info["capabilities"]
+        for i, uri in enumerate(MESH_URIS):
+            found, data = fetch_asset(ws, uri, i)
+            if uri == ABSENT:
+                assert not found, uri
+            else:
+                assert found and data == mesh_bytes(uri), uri
+        # Only URIs the URDF names: never a path, inside the share directory or out of it.
+        for i, uri in enumerate(
+            [
+                "package://katana_description/../secret.txt",
+                "package://katana_description/meshes/katana/../../../secret.txt",
+                f"file://{live_service.config.parent}/katanad.yaml",
+            ],
+            start=100,
+        ):
+            assert fetch_asset(ws, uri, i)[0] is False, uri
+    log = live_service.log_text()
+    assert f"{len(MESH_URIS) - 1} of {len(MESH_URIS)} meshes found under" in log
+    assert f"missing: {ABSENT}" in log, log

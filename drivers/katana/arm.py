@@ -151,10 +151,14 @@ class KatanaArm:
         velocity_deg_s: float | None = None,
         timeout_s: float | None = None,
         acceleration_deg_s2: float | None = None,
+        on_sample: Callable[[JointSample], None] | None = None,
     ) -> JointSample:
         """Move all five joints to ``target_counts``; start together, arrive together (the
-        profiles scaled by each joint's share of the longest travel)."""
-        return self._motion.move_to(target_counts, velocity_deg_s, timeout_s, acceleration_deg_s2)
+        profiles scaled by each joint's share of the longest travel). ``on_sample`` is told
+        each sample polled on the way; whatever it raises halts the arm."""
+        return self._motion.move_to(
+            target_counts, velocity_deg_s, timeout_s, acceleration_deg_s2, on_sample
+        )
 
     def home(self, timeout_s: float | None = None) -> JointSample:
         """KNI's power-on calibration: each joint in turn drives to its mechanical stop, where its

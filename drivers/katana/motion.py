@@ -174,12 +174,14 @@ class Motion:
         velocity_deg_s: float | None = None,
         timeout_s: float | None = None,
         acceleration_deg_s2: float | None = None,
+        on_sample: Callable[[JointSample], None] | None = None,
     ) -> JointSample:
         """Move all five joints to ``target_counts``; start together, arrive together.
 
         Each joint's velocity and acceleration are scaled by its share of the longest travel, so
         the five trapezoidal profiles have one shape and one duration. Velocity and acceleration
-        not given are the settings'.
+        not given are the settings'. ``on_sample`` is told each sample polled on the way (on
+        this thread; whatever it raises halts the arm, as any fault does).
         """
         inside = check_limits(target_counts, self.soft_limits, "counts", "encoder counts")
         if not np.all(inside == np.rint(inside)):
@@ -222,7 +224,7 @@ class Motion:
             self._halt_and_raise(exc)
         # Arrived means target reached *at this target*: a joint that missed its RPDO still
         # reports target reached at the old one.
-        state = self._wait(lambda s: s.target_reached, timeout_s, "move")
+        state = self._wait(lambda s: s.target_reached, timeout_s, "move", on_sample)
         off = np.abs(state.counts - targets) > settings.arrival_window_counts
         if np.any(off):
             j = int(np.argmax(off))
@@ -234,15 +236,22 @@ class Motion:
         return state
 
     def _wait(
-        self, done: Callable[[JointSample], bool], timeout_s: float | None, what: str
+        self,
+        done: Callable[[JointSample], bool],
+        timeout_s: float | None,
+        what: str,
+        on_sample: Callable[[JointSample], None] | None = None,
     ) -> JointSample:
-        """Poll with SYNC until ``done``; any fault on the way halts the arm and is raised."""
+        """Poll with SYNC until ``done``, telling ``on_sample`` each sample; any fault on the
+        way halts the arm and is raised."""
         deadline = time.monotonic() + (timeout_s or self._link.settings.move_timeout_s)
         while True:
             self._check_halt()
             try:
                 self._link.check()
                 state = self._link.sample()
+                if on_sample is not None:
+                    on_sample(state)
             except BaseException as exc:  # Ctrl-C included: the arm is left holding
                 self._halt_and_raise(exc)
             faulted = state.status & (Status.FAULT | Status.FOLLOWING_ERROR)

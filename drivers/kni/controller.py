@@ -258,10 +258,13 @@ class KniController:
         velocity_deg_s: float | None = None,
         timeout_s: float | None = None,
         acceleration_deg_s2: float | None = None,
+        on_sample: Callable[[KniSample], None] | None = None,
     ) -> KniSample:
         """Move the five joints to ``targets`` (counts). Each joint's speed limit is scaled by
         its share of the longest travel, so all arrive together (to the controller's whole
-        counts per 10 ms); the acceleration is the controller's nearest step (1 or 2)."""
+        counts per 10 ms); the acceleration is the controller's nearest step (1 or 2).
+        ``on_sample`` is told each sample polled on the way; whatever it raises freezes the
+        arm, as any fault does."""
         t = self.check_limits(targets)
         speed = self.settings.velocity_deg_s if velocity_deg_s is None else velocity_deg_s
         rate = (
@@ -301,7 +304,9 @@ class KniController:
             near = np.abs(sample.counts - t) <= self.settings.arrival_window_counts
             return sample.all(MotorStatus.HOLDING) and bool(np.all(near))
 
-        return self._wait(arrived, timeout_s or self.settings.move_timeout_s, "move")
+        return self._wait(
+            arrived, timeout_s or self.settings.move_timeout_s, "move", on_sample=on_sample
+        )
 
     def _set_profile(self, joint: int, speed: int, acceleration: int) -> None:
         """Send a joint's speed limits and acceleration if they differ from what it has."""
@@ -312,16 +317,23 @@ class KniController:
         self._profile[joint] = (speed, acceleration)
 
     def _wait(
-        self, done: Callable[[KniSample], bool], timeout_s: float, what: str, period: float = 0.0
+        self,
+        done: Callable[[KniSample], bool],
+        timeout_s: float,
+        what: str,
+        period: float = 0.0,
+        on_sample: Callable[[KniSample], None] | None = None,
     ) -> KniSample:
-        """Poll until ``done``; a crash, the deadline, a halt or any error (Ctrl-C in a sleep
-        included) freezes the arm before it is raised."""
+        """Poll until ``done``, telling ``on_sample`` each sample; a crash, the deadline, a
+        halt or any error (Ctrl-C in a sleep included) freezes the arm before it is raised."""
         deadline = time.monotonic() + timeout_s
         period = period or self.settings.poll_period_s
         while True:
             try:
                 self._check_halt()
                 sample = self.read_positions()
+                if on_sample is not None:
+                    on_sample(sample)
                 crashed = np.flatnonzero(sample.status == MotorStatus.CRASHED)
                 if crashed.size:
                     raise KniCollisionError(

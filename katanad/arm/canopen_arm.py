@@ -157,10 +157,14 @@ class CanopenArm:
         velocity_deg_s: float | None = None,
         timeout_s: float | None = None,
         acceleration_deg_s2: float | None = None,
+        on_state: Callable[[JointState], None] | None = None,
     ) -> JointState:
         # Refused in the caller's terms first; the driver checks the counts again.
         targets = model_to_counts(self.check_limits(q_deg))
-        return _state(self.driver.move_to(targets, velocity_deg_s, timeout_s, acceleration_deg_s2))
+        told = None if on_state is None else lambda sample: on_state(_state(sample))
+        return _state(
+            self.driver.move_to(targets, velocity_deg_s, timeout_s, acceleration_deg_s2, told)
+        )
 
     def stop(self) -> None:
         self.driver.stop()

@@ -137,10 +137,12 @@ class Arm(Protocol):
         velocity_deg_s: float | None = None,
         timeout_s: float | None = None,
         acceleration_deg_s2: float | None = None,
+        on_state: Callable[[JointState], None] | None = None,
     ) -> JointState:
         """Move all five joints to ``q_deg`` (model angles, inside the joint limits): start
         together, arrive together, with the profile given (the arm's settings where not). Any
-        fault on the way leaves the arm holding, then raises."""
+        fault on the way leaves the arm holding, then raises. ``on_state`` is told each state
+        the driver polls on the way (on this thread; what it raises halts the arm)."""
 
     def stop(self) -> None:
         """Quick-stop every joint; the next move goes on from there."""

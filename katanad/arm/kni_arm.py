@@ -202,11 +202,15 @@ class KniArm:
         velocity_deg_s: float | None = None,
         timeout_s: float | None = None,
         acceleration_deg_s2: float | None = None,
+        on_state: Callable[[JointState], None] | None = None,
     ) -> JointState:
         # Refused in the caller's terms first; the driver checks the counts again.
         q = check_limits(q_deg, self.joint_limits_deg, "deg", "joint angles")
         targets = self.mapping.to_counts(q)
-        sample = self.controller.move_to(targets, velocity_deg_s, timeout_s, acceleration_deg_s2)
+        told = None if on_state is None else lambda sample: on_state(self._state(sample))
+        sample = self.controller.move_to(
+            targets, velocity_deg_s, timeout_s, acceleration_deg_s2, told
+        )
         return self._state(sample)
 
     def stop(self) -> None:

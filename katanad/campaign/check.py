@@ -195,7 +195,7 @@ def run_check(
     began = time.monotonic()
     total = len(stops.q_deg) + 1
     cancelled = None if stop is None else stop.is_set
-    move_to_pose(hw.arm, stops.q_deg[0], plan, on_move)
+    move_to_pose(hw, stops.q_deg[0], plan, on_move)
     settle(hw.arm, plan, stop)
     progress(0, total, "watching the tracker at standstill")
     frames = collect_frames(hw.tracker, plan.check.noise_frames, 30.0, cancelled)
@@ -219,7 +219,7 @@ def run_check(
     for k, q in enumerate(stops.q_deg, start=1):
         joint = int(abs(stops.moved[k - 1]))
         progress(k, total, f"joint {joint}" if joint else "start pose")
-        move_to_pose(hw.arm, q, plan, on_move)
+        move_to_pose(hw, q, plan, on_move)
         state = settle(hw.arm, plan, stop)
         if on_state is not None:
             on_state(state)

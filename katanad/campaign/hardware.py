@@ -49,9 +49,14 @@ if TYPE_CHECKING:  # the emulators load only when a plan asks for them
 
 @dataclass
 class Hardware:
+    """The connected arm and tracker, and the plan's base frame. ``on_state`` is told each
+    joint state the driver polls during a move (``katanad.telemetry.moving_joints``: the live
+    view and Zenoh see the arm move, not only where it stops)."""
+
     arm: Arm
     tracker: FrameSource
     base: BaseTransform
+    on_state: Callable[[JointState], None] | None = None
 
 
 @dataclass(frozen=True)
@@ -121,7 +126,7 @@ def commandable(
 
 
 def move_to_pose(
-    arm: Arm,
+    hw: Hardware,
     q_deg: FloatArray,
     plan: Plan,
     on_move: Callable[[FloatArray], None] | None = None,
@@ -130,15 +135,20 @@ def move_to_pose(
     the arm goes first to a point ``final_approach_deg`` below the pose on every joint, so each
     joint arrives travelling upwards: its play is always taken up on the same side, and the
     geometric model absorbs it (the metrologist's alternative to modelling backlash).
-    ``on_move(target)`` is told each target before the arm moves to it."""
+    ``on_move(target)`` is told each target before the arm moves to it, ``hw.on_state`` each
+    state on the way."""
     motion, lead_in = arm_settings(plan), lead_in_deg(plan)
     q = np.asarray(q_deg, dtype=float)
     targets = [q - lead_in, q] if lead_in else [q]
     for target in targets:
         if on_move is not None:
             on_move(target)
-        state = arm.move_to(
-            target, motion.velocity_deg_s, motion.move_timeout_s, motion.acceleration_deg_s2
+        state = hw.arm.move_to(
+            target,
+            motion.velocity_deg_s,
+            motion.move_timeout_s,
+            motion.acceleration_deg_s2,
+            hw.on_state,
         )
     return state
 

@@ -212,12 +212,12 @@ def run_iso_test(
         return
 
     def move(k: int) -> None:
-        move_to_pose(hw.arm, test.q_deg[k], plan)
+        move_to_pose(hw, test.q_deg[k], plan)
 
     # The approach: from the pose before the next one (P5 before the first cycle's P1), reached
     # with every joint's play on the side the cycle will keep it on.
     before = steps[done - 1][1] if done else len(test.poses.names) - 1
-    move_to_pose(hw.arm, test.approach_deg[before], plan)
+    move_to_pose(hw, test.approach_deg[before], plan)
     move(before)
     for t in range(done, len(steps)):
         if stop is not None and stop.is_set():

@@ -26,7 +26,7 @@ import functools
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -78,8 +78,9 @@ from katanad.plan import Plan, validate
 from katanad.progress import Throttled
 from katanad.recording.pose_record import PoseRecord
 from katanad.recording.reader import Recording, read_recording
+from katanad.recording.scene import CampaignScene
 from katanad.recording.writer import CampaignRecorder
-from katanad.telemetry import CampaignTelemetry
+from katanad.telemetry import CampaignTelemetry, moving_joints
 
 
 @dataclass(frozen=True)
@@ -175,10 +176,11 @@ class Campaign:
                 yaml.safe_dump(self.plan.document(), sort_keys=False), encoding="utf-8"
             )
         work = self._iso9283_only() if self.iso9283_only else self._calibration()
+        watched = functools.partial(replace, on_state=moving_joints(self.telemetry))
         if hardware is not None:  # the caller (the service) owns the bus and its lock
-            return self._run_with(hardware, work)
+            return self._run_with(watched(hardware), work)
         with RobotLock(self.plan.robot, self.plan.bus), connect(self.plan) as connected:
-            return self._run_with(connected, work)
+            return self._run_with(watched(connected), work)
 
     def _calibration(self) -> Work:
         """The campaign's work: measure every pose, then calibrate, write back, verify."""
@@ -229,7 +231,9 @@ class Campaign:
             },
             "plan": {"yaml": yaml.safe_dump(self.plan.document(), sort_keys=False)},
         }
-        with CampaignRecorder(segment_path(self.directory), metadata, self.telemetry.tap) as rec:
+        scene = CampaignScene.of(self.plan, self._earlier.pose_records())  # resumed: with them
+        path = segment_path(self.directory)
+        with CampaignRecorder(path, metadata, self.telemetry.tap, scene) as rec:
             self._arm = hw.arm
             try:
                 if self.stop.is_set():  # asked before the arm was ours to halt
@@ -328,7 +332,7 @@ class Campaign:
         """Move, settle, sample; retried per plan. None: this pose could not be measured."""
         for _attempt in range(self.plan.sampling.retries + 1):
             try:
-                move_to_pose(hw.arm, q, self.plan, self._approach.move)
+                move_to_pose(hw, q, self.plan, self._approach.move)
             except ArmCollisionError as exc:
                 if self.plan.motion.on_collision != "skip-pose":
                     raise

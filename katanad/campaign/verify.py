@@ -185,7 +185,7 @@ def verify(
             if effect is not None:
                 q = effect.motor_angles(q, model.params, arrival_directions(plan, here, q))[0]
             here = q
-            move_to_pose(hw.arm, q, plan)
+            move_to_pose(hw, q, plan)
             state = settle(hw.arm, plan, stop)
             sample = measure_pose(hw, plan.sampling, stop)
             if stop is not None and stop.is_set():

@@ -11,6 +11,7 @@ import signal
 import sys
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 from types import FrameType
 
@@ -24,7 +25,7 @@ from katanad.drivers.errors import ArmHaltedError
 from katanad.errors import EXIT_FAULT, EXIT_OK, FaultError
 from katanad.live.session import add_live_argument, open_live
 from katanad.plan import load_plan
-from katanad.telemetry import CampaignTelemetry, open_session
+from katanad.telemetry import CampaignTelemetry, moving_joints, open_session
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -72,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
     plan = load_plan(args.plan)
     directory = args.out or campaign_directory(Path(plan.output.directory), f"{plan.robot}-check")
     prepare_directory(directory)
-    live = open_live(args.live, plan)
+    live = open_live(args.live, plan, args.live_assets)
     session = None
     try:
         session = open_session(plan.zenoh) if plan.zenoh.enabled else None
@@ -83,7 +84,10 @@ def run(args: argparse.Namespace) -> int:
                 if hw.arm.needs_homing():
                     hw.arm.home()
                 progress = _progress(telemetry, directory.name)
-                result = run_check(hw, plan, stop, progress, on_state=telemetry_state(telemetry))
+                watched = replace(hw, on_state=moving_joints(telemetry))
+                result = run_check(
+                    watched, plan, stop, progress, on_state=telemetry_state(telemetry)
+                )
             except (StopRequested, ArmHaltedError) as exc:
                 if not stop.is_set():
                     raise

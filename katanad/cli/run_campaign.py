@@ -129,7 +129,9 @@ def run_locally(
     # What this start makes, to be taken away again if it is refused before it records anything.
     made = not directory.exists()
     plan_written = args.resume is None and not (directory / "plan.yaml").exists()
-    live = open_live(getattr(args, "live", None), plan)  # issue 26
+    live = open_live(
+        getattr(args, "live", None), plan, getattr(args, "live_assets", None)
+    )  # issue 26
     session = open_session(plan.zenoh) if plan.zenoh.enabled else None
     telemetry = CampaignTelemetry(session, plan.robot, live.sinks)
     try:

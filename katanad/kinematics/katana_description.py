@@ -257,6 +257,11 @@ TOOL_FRAME_JOINT = Joint(
     Origin((110.0, 0.0, 0.0), (0.0, _PI / 2, 0.0)),
     revolute=False,
 )
+#: Every link with a mesh, in the URDF's order, and the mesh files they name (visual, convex).
+MESHED_LINKS: tuple[Link, ...] = (BASE, *ARM_LINKS, GRIPPER, *(link for _, link in FINGERS))
+MESH_URIS: tuple[str, ...] = tuple(
+    uri for link in MESHED_LINKS for uri in (link.visual_uri, link.collision_uri)
+)
 
 
 def published(name: str) -> Inertial:

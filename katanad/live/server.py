@@ -25,6 +25,7 @@ import foxglove
 from foxglove.websocket import Capability, ChannelView, Client, ServerListener
 
 from katanad.errors import InputError
+from katanad.live.assets import MeshAssets
 from katanad.live.gate import ClientGate
 from katanad.recording.writer import TOPICS, schema_text
 
@@ -35,11 +36,9 @@ LIVE_TOPICS: Mapping[str, str] = {
     "/tf": "foxglove.FrameTransforms",
     "/joint_states": "katanad.JointStates",
     "/campaign/progress": "katanad.CampaignProgress",
-    "/campaign/residuals": "foxglove.SceneUpdate",
-    "/campaign/residual_mm": "katanad.Residuals",
-    "/robot_description": "katanad.RobotDescription",
 }
-#: Recorded topics served as recorded (``/tf`` is the live view's own: every link frame).
+#: Recorded topics served as recorded (``/tf`` is the live view's own: every link frame), the
+#: URDF and the residual scene among them (``katanad.recording.scene``).
 FORWARDED: Mapping[str, str] = {t: s for t, s in TOPICS.items() if t != "/tf"}
 #: Topics whose latest message a subscribing client gets at once.
 LATCHED = frozenset(
@@ -55,7 +54,14 @@ class LiveServer:
     """The server: the SDK's on a private loopback port, behind a ``ClientGate`` on
     ``host:port`` that admits ``max_clients``. ``close()`` in ``finally``."""
 
-    def __init__(self, host: str, port: int, max_clients: int, name: str = "katanad") -> None:
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        max_clients: int,
+        name: str = "katanad",
+        assets: MeshAssets | None = None,
+    ) -> None:
         self._lock = threading.Lock()
         self._latest: dict[str, bytes | Callable[[], Mapping[str, Any]]] = {}
         self._parameters: dict[str, str] = {}
@@ -77,6 +83,9 @@ class LiveServer:
             port=0,
             capabilities=[Capability.Parameters],
             server_listener=_Listener(self),
+            # Advertised only with a mesh directory: without one a client resolves the URDF's
+            # package:// URIs itself (Foxglove desktop from its ROS package path).
+            asset_handler=assets.fetch if assets is not None and assets.share else None,
             context=self._context,
             message_backlog_size=BACKLOG,
         )

@@ -40,6 +40,13 @@ def add_live_argument(parser: argparse.ArgumentParser) -> None:
         help="serve the campaign to Foxglove / Lichtblick over WebSocket while it runs "
         "(loopback unless HOST is given; README, 'Live view')",
     )
+    parser.add_argument(
+        "--live-assets",
+        metavar="DIR",
+        type=Path,
+        help="with --live: a ROS share directory holding katana_description, whose meshes "
+        "the live view serves to its clients",
+    )
 
 
 @dataclass
@@ -60,14 +67,17 @@ class Live:
 def open_live(
     address: str | None,
     plan: Plan,
-    max_clients: int = DEFAULT_MAX_CLIENTS,
+    assets: Path | None = None,
     echo: Callable[[str], None] = print,
 ) -> Live:
-    """The live view of ``plan``'s campaign on ``address`` (None: no live view)."""
+    """The live view of ``plan``'s campaign on ``address`` (None: no live view), serving the
+    meshes under ``assets``."""
     if address is None:
+        if assets is not None:
+            raise InputError(f"--live-assets {assets}: only with --live")
         return Live()
     host, port = parse_address(address)
-    return start_live(host, port, plan, max_clients, echo)
+    return start_live(host, port, plan, DEFAULT_MAX_CLIENTS, echo, assets, "--live-assets")
 
 
 def start_live(
@@ -76,9 +86,13 @@ def start_live(
     plan: Plan,
     max_clients: int = DEFAULT_MAX_CLIENTS,
     echo: Callable[[str], None] = print,
+    assets: Path | None = None,
+    assets_key: str = "live.assets",
 ) -> Live:
-    """The live view of the arm and tracker of ``plan`` on ``host:port``."""
+    """The live view of the arm and tracker of ``plan`` on ``host:port``, serving the meshes
+    under ``assets`` (a ROS share directory; ``assets_key`` names where it was given)."""
     from katanad.campaign.hardware import base_transform
+    from katanad.recording.scene import kni_config_of, viewer_source
 
     try:
         from katanad.live.server import LiveServer
@@ -86,13 +100,17 @@ def start_live(
     except ImportError as exc:
         raise InputError(f"--live: the live view needs foxglove-sdk ({exc})") from None
 
-    server = LiveServer(host, port, max_clients, name=f"katanad {plan.robot}")
+    from katanad.live.assets import MeshAssets
+
+    meshes = MeshAssets(assets, assets_key)  # a wrong directory is refused before listening
+    source = viewer_source(plan)
+    server = LiveServer(host, port, max_clients, name=source, assets=meshes)
     try:
-        kni = Path(plan.bus.config) if plan.bus.kind == "kni" and plan.bus.config else None
-        view = LiveView(server, kni, base_transform(plan), f"katanad {plan.robot}")
+        view = LiveView(server, kni_config_of(plan), base_transform(plan), source)
     except BaseException:
         server.close()
         raise
     shown = f"[{host}]" if ":" in host else host
     echo(f"live view: ws://{shown}:{server.port} (Foxglove or Lichtblick: open connection)")
+    echo(meshes.summary())
     return Live(server, (view,), view)

@@ -1,16 +1,17 @@
 """A campaign as the live view shows it: what the runner publishes and records, turned into the
-live topics (``katanad.live.server.LIVE_TOPICS``).
+live topics (``katanad.live.server.LIVE_TOPICS``) and forwarded as recorded (``FORWARDED``).
 
-- ``/robot_description`` (topic and parameter): the URDF (``katanad.arm.ros_joints.arm_urdf``)
-  of the model the arm holds: read at the start, then whatever is written or put back
-  (``/arm/parameters``).
+- ``/robot_description`` (topic and parameter): the URDF of the model the arm holds, as the
+  campaign records it (``katanad.recording.scene``: read at the start, then whatever is written
+  or put back); before a campaign, the model the service read (``model``).
 - ``/tf``: the arm's link chain as the URDF has it (``katanad.interchange.urdf.chain_frames``)
   at the latest joint state (a measured pose, a verification or ISO 9283 target), from the
   model the arm holds; ``base -> tracker`` (the plan's registration) and ``base -> tool`` (the
   last measured tool pose, as recorded).
 - ``/joint_states``: the latest joint state with katana_description's names and ROS values.
-- ``/campaign/residuals``: per measured pose the residual against the model the arm held (before
-  the fit) or the calibrated model (from ``/calibration/result`` on).
+- ``/campaign/residuals``, ``/campaign/residual_mm``: as recorded (``katanad.recording.scene``:
+  per measured pose its marker against the model the arm held, after the fit every pose's
+  against the calibrated model); a client subscribing later gets the whole scene so far.
 - ``/campaign/progress`` as published; the recorded topics as recorded (events included).
 
 Runs on the campaign's thread (``TelemetrySink``): each call builds a few messages and hands them
@@ -27,18 +28,19 @@ from typing import Any
 import numpy as np
 
 from katanad import payloads
-from katanad.arm.ros_joints import arm_ros_joints, arm_urdf
+from katanad.arm.ros_joints import arm_ros_joints
 from katanad.drivers.rotations import matrix_of
 from katanad.drivers.tracker import BaseTransform
 from katanad.interchange.urdf import JOINT_NAMES, chain_frames, joint_origins
-from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import NOMINAL, FloatArray, parameters_from_mapping
 from katanad.live.server import FORWARDED, ROBOT_DESCRIPTION, LiveServer
+from katanad.recording.scene import robot_description
 
 log = logging.getLogger(__name__)
 
 #: Recorded topics whose messages carry the arm's joint angles (``q_deg``).
 _JOINT_TOPICS = ("/katana/joints", "/campaign/verification", "/iso9283/attained")
+RESIDUALS = "/campaign/residuals"
 
 
 class LiveView:
@@ -57,11 +59,10 @@ class LiveView:
         self._kni_config = kni_config
         self._joints = arm_ros_joints(kni_config)
         self._source = source
-        self._params: FloatArray = NOMINAL.copy()  # the model the arm holds
-        self._calibrated: FloatArray | None = None
         self._q: FloatArray | None = None
         self._tool: dict[str, Any] | None = None
-        self._poses: list[tuple[int, FloatArray, FloatArray]] = []
+        self._markers: dict[str, Any] = {}  # the residual scene so far, by entity id
+        self._scene: tuple[Any, ...] = ()  # its entities, as a subscriber is sent them
         self._fixed: list[tuple[str, str, FloatArray]] = []
         self._seen: tuple[str, str, FloatArray] | None = None  # the tracked tool, if in view
         if registration is not None:  # p_tracker = R p_base + t: the tracker frame in base
@@ -83,14 +84,21 @@ class LiveView:
     # -- what changes the view ---------------------------------------------------------------
 
     def model(self, action: str, params: FloatArray, what: str = "") -> None:
-        """The arm's model (``action`` read, write, restore): the URDF and the link frames."""
-        self._params = np.asarray(params, dtype=float)
-        self._origins = joint_origins(self._params, self._joints)
-        source = f"{self._source}: the model {what or action}"
-        urdf = arm_urdf(self._params, source, self._kni_config)
-        self.server.set_parameter(ROBOT_DESCRIPTION, urdf)
-        self.server.publish(ROBOT_DESCRIPTION, payloads.robot_description(urdf, source))
+        """The arm's model (``action`` read, write, restore) outside a campaign (a campaign's
+        come with its recording): the URDF and the link frames."""
+        description = robot_description(self._source, action, params, self._kni_config, what)
+        self._description(description)
+        self.server.publish(ROBOT_DESCRIPTION, description)
+        self._held(params)
+
+    def _held(self, params: FloatArray) -> None:
+        """The model the arm holds: the link frames."""
+        self._origins = joint_origins(np.asarray(params, dtype=float), self._joints)
         self._publish_frames()
+
+    def _description(self, description: Mapping[str, Any]) -> None:
+        """The URDF: the server parameter, before any client is told it changed."""
+        self.server.set_parameter(ROBOT_DESCRIPTION, str(description["data"]))
 
     def joints(self, state: Mapping[str, Any]) -> None:
         """A ``katanad.JointState`` payload (or any message with ``q_deg`` and ``encoder``)."""
@@ -124,7 +132,9 @@ class LiveView:
         try:
             self._update(topic, message)
         finally:  # after: a client told of a write finds the URDF already the written one's
-            if topic in FORWARDED:
+            if topic == RESIDUALS:
+                self.server.publish(topic, message, latest=self._whole_scene)
+            elif topic in FORWARDED:
                 self.server.publish(topic, message)
 
     def _update(self, topic: str, message: Mapping[str, Any]) -> None:
@@ -134,15 +144,25 @@ class LiveView:
             self._tool = dict(message)
             self._publish_frames()
         elif topic == "/arm/parameters":
-            action = str(message["action"])
-            self.model(action, parameters_from_mapping(message["parameters"]))
-        elif topic == "/campaign/poses":
-            q, position = message["q_deg"], message["position_mm"]
-            self._poses.append((int(message["pose_index"]), np.array(q), np.array(position)))
-            self._publish_residuals(newest_only=self._calibrated is None)
-        elif topic == "/calibration/result":
-            self._calibrated = parameters_from_mapping(message["parameters"])
-            self._publish_residuals()
+            self._held(parameters_from_mapping(message["parameters"]))
+        elif topic == ROBOT_DESCRIPTION:  # recorded just before the /arm/parameters it shows
+            self._description(message)
+        elif topic == RESIDUALS:
+            self._add_markers(message)
+
+    def _add_markers(self, update: Mapping[str, Any]) -> None:
+        """A ``foxglove.SceneUpdate`` applied to the scene so far, as a viewer applies it."""
+        for deletion in update.get("deletions", ()):
+            if deletion.get("type") == 1:  # ALL
+                self._markers.clear()
+            else:  # MATCHING_ID
+                self._markers.pop(deletion.get("id"), None)
+        for entity in update.get("entities", ()):
+            self._markers[entity["id"]] = entity
+        self._scene = tuple(self._markers.values())  # the SDK's threads read this one
+
+    def _whole_scene(self) -> dict[str, Any]:
+        return {"deletions": [], "entities": list(self._scene)}
 
     # -- messages ----------------------------------------------------------------------------
 
@@ -156,29 +176,6 @@ class LiveView:
         if self._tool is not None:
             frames["transforms"].append(self._tool)
         self.server.publish("/tf", frames)
-
-    def _publish_residuals(self, newest_only: bool = False) -> None:
-        """The residual scene: with ``newest_only`` an update adding the newest pose's marker
-        (a subscriber joining later gets the whole scene), else every marker anew."""
-        if not self._poses:
-            return
-        indices = [i for i, _, _ in self._poses]
-        q = np.array([q for _, q, _ in self._poses])
-        measured = np.array([p for _, _, p in self._poses])
-        model = "before" if self._calibrated is None else "after"
-        params = self._params if self._calibrated is None else self._calibrated
-        predicted = forward_kinematics(q, params).position
-
-        def scene() -> dict[str, Any]:
-            return payloads.residual_scene(indices, measured, predicted, model)
-
-        if newest_only:
-            update = payloads.residual_scene(indices[-1:], measured[-1:], predicted[-1:], model)
-            self.server.publish("/campaign/residuals", update, latest=scene)
-        else:
-            self.server.publish("/campaign/residuals", scene())
-        lengths = np.linalg.norm(predicted - measured, axis=1)
-        self.server.publish("/campaign/residual_mm", payloads.residuals(indices, lengths, model))
 
     def _guard(self, handler: Any, *args: Any) -> None:
         try:

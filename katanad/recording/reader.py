@@ -4,8 +4,9 @@ The file is read record by record from the start (no reliance on the summary at 
 record cut off by the end of the file, or a chunk whose CRC does not match, ends the reading
 there: everything before it is kept and ``truncated`` says so.
 
-Only katanad's own channels are decoded; another program's channels in the same file are
-counted and skipped (``foreign``). A message on katanad's channels that is not JSON, or a pose
+Only katanad's own channels (``writer.TOPICS``, what a campaign shows a viewer among them:
+``/robot_description``, ``/campaign/residuals``, ``/campaign/residual_mm``) are decoded; another
+program's channels in the same file are counted and skipped (``foreign``). A message on katanad's channels that is not JSON, or a pose
 record that does not conform to its schema, is reported in ``bad`` by file, topic and sequence
 and left out; every good record around it is kept.
 """

@@ -5,6 +5,10 @@ flushes the chunk in progress and fsyncs after every completed pose (and every e
 crash, even SIGKILL, loses at most the pose being measured; ``reader.read_recording`` recovers
 every flushed message from a file that never got its footer.
 
+A campaign's recorder also records what its messages show a viewer (``scene.CampaignScene``:
+``/robot_description``, ``/campaign/residuals``, ``/campaign/residual_mm``), each just before the
+message it follows from and in the same chunk, so the flush that keeps a pose keeps its marker.
+
 Every message carries a per-channel sequence number (1, 2, ... in each file) and the file's
 DataEnd the CRC of its data section. Chunks are not compressed, by measurement (issue 16): a
 118-pose campaign at 50 tracker frames per pose (6303 messages) is 2.10 MB plain and 0.73 MB with
@@ -21,13 +25,16 @@ import time
 from collections.abc import Callable, Mapping
 from importlib import resources
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 from mcap.writer import CompressionType, Writer
 
 from katanad.errors import FaultError
 from katanad.recording.pose_record import SCHEMA as POSE_SCHEMA
 from katanad.recording.pose_record import PoseRecord
+
+if TYPE_CHECKING:
+    from katanad.recording.scene import CampaignScene
 
 #: topic -> JSON Schema name (file ``protocols/schemas/<name>.json``).
 TOPICS: Mapping[str, str] = {
@@ -40,6 +47,10 @@ TOPICS: Mapping[str, str] = {
     "/campaign/verification": "katanad.VerificationPose",
     "/iso9283/attained": "katanad.Iso9283Attained",
     "/tf": "foxglove.FrameTransform",
+    # What the messages above show a viewer (scene.CampaignScene), as the live view has them.
+    "/robot_description": "katanad.RobotDescription",
+    "/campaign/residuals": "foxglove.SceneUpdate",
+    "/campaign/residual_mm": "katanad.Residuals",
 }
 
 
@@ -53,17 +64,20 @@ def schema_text(name: str) -> str:
 
 
 class CampaignRecorder:
-    """Writes a campaign's MCAP file; a context manager that always finishes the file."""
+    """Writes a campaign's MCAP file; a context manager that always finishes the file. With a
+    ``scene``, each message is preceded by what it shows a viewer."""
 
     def __init__(
         self,
         path: Path,
         metadata: Mapping[str, Mapping[str, str]],
         tap: Callable[[str, Mapping[str, Any]], None] | None = None,
+        scene: CampaignScene | None = None,
     ) -> None:
         self.path = path
         #: told every message once it is written (``CampaignTelemetry.tap``: the live view)
         self._tap = tap
+        self._scene = scene
         try:
             # Never appended to: a resumed campaign writes its next segment to a new file.
             self._stream: IO[bytes] = path.open("xb")
@@ -92,8 +106,15 @@ class CampaignRecorder:
         self.flush()
 
     def write(self, topic: str, message: Mapping[str, Any], stamp: float | None = None) -> None:
-        """Record one message on ``topic`` (a key of ``TOPICS``)."""
+        """Record one message on ``topic`` (a key of ``TOPICS``), after what it shows a viewer:
+        told of a write, a listener (the live view) finds the URDF already the written one's."""
         ns = int((time.time() if stamp is None else stamp) * 1e9)
+        if self._scene is not None:
+            for shown_topic, shown in self._scene.shown(topic, message):
+                self._add(shown_topic, shown, ns)
+        self._add(topic, message, ns)
+
+    def _add(self, topic: str, message: Mapping[str, Any], ns: int) -> None:
         data = json.dumps(message, separators=(",", ":")).encode()
         channel = self._channels[topic]
         sequence = self._sequence.get(channel, 0) + 1

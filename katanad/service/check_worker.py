@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +27,7 @@ from katanad.errors import REPORTED
 from katanad.plan import Plan
 from katanad.service.notify import Notifier
 from katanad.service.worker import ThreadWorker
-from katanad.telemetry import CampaignTelemetry
+from katanad.telemetry import CampaignTelemetry, moving_joints
 
 log = logging.getLogger("katanad.service")
 
@@ -104,7 +105,8 @@ class CheckWorker(ThreadWorker):
                 arm.recover()
             if arm.needs_homing():
                 arm.home()
-            result = run_check(self._hw, self.plan, self._stop, self._on_progress)
+            watched = replace(self._hw, on_state=moving_joints(self._telemetry))
+            result = run_check(watched, self.plan, self._stop, self._on_progress)
             write_check(self.directory, result, self.plan)
             self.result = result
             if result.passed:

@@ -14,6 +14,7 @@ from typing import Any
 
 from katanad import plan as plans
 from katanad import plan_tracker
+from katanad.errors import InputError
 from katanad.interchange.yaml_input import read_yaml
 from katanad.plan import BusPlan, Plan, TrackerPlan, ZenohPlan
 from katanad.plan_rules import check_bus
@@ -104,6 +105,12 @@ class LiveSettings(Section):
     host: str = setting(text(), "127.0.0.1", "where the live view listens (loopback by default)")
     port: int = setting(integer(0, 65535), 8765, "its WebSocket port (0: any free one)")
     max_clients: int = setting(integer(1, 64), 4, "clients at once; the next is refused (503)")
+    assets: str | None = setting(
+        optional_text(),
+        None,
+        "a ROS share directory holding katana_description: the meshes served to clients "
+        "(relative to the config file)",
+    )
 
 
 #: The config's sections: the plan's own ``bus`` and ``tracker`` (same keys, defaults, texts).
@@ -171,6 +178,11 @@ def load_config(path: Path) -> ServiceConfig:
         config = replace(config, zenoh=replace(config.zenoh, config_file=zenoh_file))
         # A config file Zenoh cannot use is refused now, not when the service opens its session.
         zenoh_config(config.zenoh, zenoh_file, f"{path}: zenoh.config_file")
+    if config.live.assets is not None:
+        assets = path.parent / config.live.assets
+        if not assets.is_dir():  # refused at start, not when the live view opens
+            raise InputError(f"{path}: live.assets: {assets} is not a directory")
+        config = replace(config, live=replace(config.live, assets=str(assets.absolute())))
     data = str(Path(config.service.data_directory).absolute())
     return replace(config, service=replace(config.service, data_directory=data))
 

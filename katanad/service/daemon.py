@@ -5,7 +5,7 @@ channels, so no Zenoh callback ever does work), publishes joint states and track
 campaign runs, pings the systemd watchdog and handles SIGTERM. A campaign runs on one **worker
 thread** with the service's hardware and telemetry; while it runs the periodic publishers are
 paused, so the bus never sees the publisher's SYNC reads between the campaign's moves (the
-campaign publishes ``state/joints`` after each pose itself).
+campaign publishes ``state/joints`` itself, during its moves and at each pose).
 
 Keys (docs/ARCHITECTURE.md §9, docs/LAB.md): ``katana/<robot>/state/joints``, ``.../tracker/pose``,
 ``.../campaign/{progress,events}``, ``.../calibration/result``; queryable ``.../status``;
@@ -351,7 +351,12 @@ class Service:
         if not live.enabled:
             return Live()
         shown = start_live(
-            live.host, live.port, self.config.hardware_plan(), live.max_clients, log.info
+            live.host,
+            live.port,
+            self.config.hardware_plan(),
+            live.max_clients,
+            log.info,
+            None if live.assets is None else Path(live.assets),
         )
         if shown.view is not None and self._model is not None:
             shown.view.model("read", self._model.params, "read when the service started")
