@@ -63,7 +63,7 @@ check: lint $(AJV)
 # project's .venv need not follow. `make test` never touches it.
 BENCH_VENV  := .venv-bench
 BENCH_STAMP := $(BENCH_VENV)/.installed
-BENCH_PEERS := 'roboticstoolbox-python>=1.4' 'pybotics>=3' threadpoolctl
+BENCH_PEERS := 'roboticstoolbox-python>=1.4' 'pybotics>=3' threadpoolctl 'scipy>=1.15,<2'
 
 $(BENCH_STAMP): pyproject.toml
 	test -x $(BENCH_VENV)/bin/python || $(PYTHON) -m venv $(BENCH_VENV)

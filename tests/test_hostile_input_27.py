@@ -29,7 +29,7 @@ from katanad.protocols import katana450
 
 STOCK_CFG = katana450.stock_config()
 FIVE_THOUSAND_DIGITS = "9" * 5000
-#: The address space a refused command runs in: plenty for katanad's imports (numpy, scipy,
+#: The address space a refused command runs in: plenty for katanad's imports (numpy, canopen,
 #: zenoh), far less than reading /dev/zero until memory runs out.
 ADDRESS_SPACE = 2 << 30
 

@@ -33,6 +33,7 @@ from .config import ArmSettings, BusConfig
 from .dictionary import object_dictionary
 from .encoding import COUNTS_PER_DEG
 from .errors import BootError, BusError, EmergencyError, FollowingError, NodeLostError
+from .sdo import KatanaNode
 
 PRODUCT_CODE = 450
 _STATE_CODES = {name: code for code, name in NMT_STATES.items()}
@@ -110,7 +111,7 @@ class NodeLink:
         #: Each node's identity, read by ``boot()``.
         self.identity: dict[int, NodeIdentity] = {}
         for node_id in ALL_NODES:
-            node = canopen.RemoteNode(node_id, object_dictionary(node_id))
+            node = KatanaNode(node_id, object_dictionary(node_id))
             self._network.add_node(node)
             node.sdo.MAX_RETRIES = 3  # a lost frame costs one response timeout, not the call
             node.nmt.add_heartbeat_callback(partial(self._on_heartbeat, node_id))

@@ -37,8 +37,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from katanad.calibration.least_squares import levenberg_marquardt
 from katanad.calibration.problem import rotation_vector_matrix
-from katanad.kinematics.forward import forward_kinematics
+from katanad.kinematics.forward import DEG, forward_kinematics, linearise
 from katanad.kinematics.model import (
     INDEX,
     N_JOINTS,
@@ -127,6 +128,8 @@ def _in_base(points_mm: FloatArray, registration: Registration) -> FloatArray:
 #: observable (joint 1's turns the whole arm about the vertical, as a placement does) and the
 #: tool length, with the placement 11 unknowns from the 48 coordinates of 16 stops.
 _ZEROS = (1, 2, 3, 4)  # theta2..theta5 as indices of the joints 0..4
+#: The model's parameters behind the fit's first five unknowns: the four zeros, the tool length.
+_FITTED = [INDEX[f"theta{j + 1}"] for j in _ZEROS] + [INDEX["d6"]]
 
 
 @dataclass(frozen=True)
@@ -141,8 +144,6 @@ def _fit(
 ) -> _Fitted | None:
     """The joint zeros, tool length and placement that best put the model's tool on the
     measured points (lm); None if they do not converge (no arm like a Katana's)."""
-    from scipy.optimize import least_squares  # half a second to import: only when checking
-
     rotation0 = start.rotation
 
     def unpack(x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -152,19 +153,40 @@ def _fit(
         params[INDEX["d6"]] = x[4]
         rotation = rotation_vector_matrix(x[5:8])[0] @ rotation0
         translation = start.translation + x[8:11]
-        return forward_kinematics(q + zeros, params).position, rotation, translation, zeros
+        return zeros, params, rotation, translation
 
     def residual(x: FloatArray) -> FloatArray:
-        tool, rotation, translation, _ = unpack(x)
+        zeros, params, rotation, translation = unpack(x)
+        tool = forward_kinematics(q + zeros, params).position
         out: FloatArray = (tool @ rotation.T + translation - tracker_mm).ravel()
         return out
 
+    def jacobian(x: FloatArray) -> FloatArray:
+        # Analytic, where a difference quotient would cost 11 more model evaluations a step
+        # and be accurate to half the digits. The model's own Jacobian, turned into the
+        # tracker's frame: a joint zero moves the tool as its joint does (theta_j's column),
+        # the tool length as d6 does. A change of the placement's rotation vector r turns the
+        # tracker-frame point p' = R(r) R0 p by -[p']x J_l(r) (J_l its left Jacobian, as for
+        # problem.linearise_extended's base transform); its shift moves it one for one.
+        zeros, params, rotation, _ = unpack(x)
+        lin = linearise(q + zeros, params)
+        moved = lin.pose.position @ rotation.T
+        jac = np.empty((len(q), 3, 11))
+        jac[:, :, :5] = np.einsum("ij,njk->nik", rotation, lin.jacobian[:, :, _FITTED])
+        skew = np.zeros((len(q), 3, 3))
+        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -moved[:, 2], moved[:, 1], -moved[:, 0]
+        skew = skew - np.swapaxes(skew, 1, 2)
+        jac[:, :, 5:8] = -skew @ rotation_vector_matrix(x[5:8])[1] * DEG
+        jac[:, :, 8:] = np.eye(3)
+        return jac.reshape(-1, 11)
+
     x0 = np.zeros(11)
     x0[4] = planned_tool_mm
-    fit = least_squares(residual, x0, method="lm", x_scale="jac", max_nfev=2000)
+    fit = levenberg_marquardt(residual, x0, jacobian, max_nfev=2000)
     if not fit.success:
         return None
-    tool, rotation, translation, zeros = unpack(fit.x)
+    zeros, params, rotation, translation = unpack(fit.x)
+    tool = forward_kinematics(q + zeros, params).position
     distances = np.linalg.norm(tool @ rotation.T + translation - tracker_mm, axis=1)
     registration = Registration(
         rotation,

@@ -4,8 +4,8 @@ Each takes the calibration measurements, the start vector and the indices of the
 identify (the identifiable subset, found by ``identifiability.analyse``) and returns the
 identified vector and the number of iterations it took.
 
-``lm``: one global least-squares problem over all poses, Levenberg-Marquardt (MINPACK) with the
-analytic Jacobian and column scaling (``x_scale="jac"``).
+``lm``: one global least-squares problem over all poses, Levenberg-Marquardt (MINPACK's, in
+``least_squares.py``) with the analytic Jacobian and column scaling.
 
 ``standard`` (paper eq. 6) and ``influence`` (paper eqs. 7-8): every pose gets its own copy of the
 parameters and is iterated on its own until its position error is below the tracker's
@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from katanad.calibration.influence import influence
+from katanad.calibration.least_squares import levenberg_marquardt
 from katanad.calibration.problem import Measurements, linearise_extended
 from katanad.kinematics.model import N_PARAMETERS, FloatArray
 
@@ -106,21 +107,15 @@ def solve_lm(
                 raise BudgetExceededError(evaluations, elapsed, mean)
         return cache[key]
 
-    # scipy.optimize takes half a second to import: every katanad command that never
-    # identifies (emulate, params, watch, abort) would pay it at start-up.
-    from scipy.optimize import least_squares
-
-    fit = least_squares(
+    fit = levenberg_marquardt(
         lambda s: evaluate(s)[0],
         start[free],
-        jac=lambda s: evaluate(s)[1],
-        method="lm",
-        x_scale="jac",
+        lambda s: evaluate(s)[1],
         xtol=1e-12,
         ftol=1e-12,
         gtol=1e-12,
     )
-    return full(fit.x), int(fit.nfev)
+    return full(fit.x), fit.nfev
 
 
 def solve_per_pose(
