@@ -317,3 +317,9 @@ def test_the_layout_is_json_and_uses_live_topics() -> None:
     assert {"/campaign/residuals", "/campaign/progress", "/campaign/events", "/tf"} <= used
     for topic in used:
         assert f"`{topic}`" in readme
+    # The URDF from the /robot_description topic (a message with a string ``data``, which the 3D
+    # panel reads whatever its schema is called): live and replayed from the MCAP alike, where
+    # the server parameter does not exist.
+    three_d = layout["configById"]["3D!katanad-arm"]
+    assert three_d["topics"]["/robot_description"]["visible"] is True
+    assert not [k for k, v in three_d["layers"].items() if v.get("sourceType") == "param"]

@@ -19,12 +19,14 @@ import numpy as np
 import pytest
 import yaml
 from campaign_plans import small_plan
+from foxglove_client import matrix
 from mcap.reader import make_reader
 
 from katanad.campaign.hardware import connect
 from katanad.campaign.runner import Campaign
 from katanad.cli import main
 from katanad.interchange.params import read_model_file
+from katanad.interchange.urdf import LINK_NAMES, TARGET_LINK
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import parameters_from_mapping
 from katanad.recording.pose_record import PoseRecord
@@ -36,6 +38,7 @@ SHOWN = {
     "/robot_description": "katanad.RobotDescription",
     "/campaign/residuals": "foxglove.SceneUpdate",
     "/campaign/residual_mm": "katanad.Residuals",
+    "/arm/frames": "foxglove.FrameTransforms",
 }
 STOP_AT = 15
 
@@ -195,6 +198,37 @@ def test_the_recording_carries_the_urdf_and_one_residual_marker_per_measured_pos
     shown = [i for i, (t, _) in enumerate(messages) if t == "/robot_description"]
     shows = [next(t for t, _ in messages[i:] if t not in SHOWN) for i in shown]
     assert shows == ["/arm/parameters"] * len(shown)
+
+
+def test_the_recording_poses_the_urdf_where_the_arm_stood_at_every_recorded_joint_state(
+    segments: list[Segment],
+) -> None:
+    held = None
+    checked = 0
+    for segment in segments:
+        messages = segment.messages
+        for i, (topic, message) in enumerate(messages):
+            if topic == "/arm/parameters":
+                held = parameters_from_mapping(message["parameters"])
+            if topic != "/katana/joints":
+                continue
+            frames_topic, frames = messages[i - 1]  # recorded just before the joints they show
+            assert frames_topic == "/arm/frames" and held is not None
+            chain = [t for t in frames["transforms"]]
+            assert [t["child_frame_id"] for t in chain] == [
+                "katana_base_link",
+                *LINK_NAMES,
+                TARGET_LINK,
+            ]
+            composed = np.eye(4)
+            for transform in chain:
+                composed = composed @ matrix(transform)
+            q = np.array([message["q_deg"]])
+            np.testing.assert_allclose(
+                composed[:3, 3], forward_kinematics(q, held).position[0], atol=1e-6
+            )
+            checked += 1
+    assert checked == 40  # every measured pose
 
 
 def test_a_resumed_segment_replays_on_its_own_and_the_reader_counts_the_scene_as_katanads(

@@ -37,9 +37,10 @@ LIVE_TOPICS: Mapping[str, str] = {
     "/joint_states": "katanad.JointStates",
     "/campaign/progress": "katanad.CampaignProgress",
 }
-#: Recorded topics served as recorded (``/tf`` is the live view's own: every link frame), the
-#: URDF and the residual scene among them (``katanad.recording.scene``).
-FORWARDED: Mapping[str, str] = {t: s for t, s in TOPICS.items() if t != "/tf"}
+#: Recorded topics served as recorded, the URDF and the residual scene among them
+#: (``katanad.recording.scene``). Not ``/tf`` nor ``/arm/frames``: the live view's own ``/tf``
+#: has every link frame, and follows the arm during moves too.
+FORWARDED: Mapping[str, str] = {t: s for t, s in TOPICS.items() if t not in ("/tf", "/arm/frames")}
 #: Topics whose latest message a subscribing client gets at once.
 LATCHED = frozenset(
     {"/tf", "/joint_states", "/campaign/progress", "/campaign/residuals", "/campaign/residual_mm"}

@@ -34,12 +34,10 @@ from katanad.drivers.tracker import BaseTransform
 from katanad.interchange.urdf import JOINT_NAMES, chain_frames, joint_origins
 from katanad.kinematics.model import NOMINAL, FloatArray, parameters_from_mapping
 from katanad.live.server import FORWARDED, ROBOT_DESCRIPTION, LiveServer
-from katanad.recording.scene import robot_description
+from katanad.recording.scene import JOINT_TOPICS, robot_description
 
 log = logging.getLogger(__name__)
 
-#: Recorded topics whose messages carry the arm's joint angles (``q_deg``).
-_JOINT_TOPICS = ("/katana/joints", "/campaign/verification", "/iso9283/attained")
 RESIDUALS = "/campaign/residuals"
 
 
@@ -138,7 +136,7 @@ class LiveView:
                 self.server.publish(topic, message)
 
     def _update(self, topic: str, message: Mapping[str, Any]) -> None:
-        if topic in _JOINT_TOPICS:
+        if topic in JOINT_TOPICS:
             self.joints(message)
         elif topic == "/tf":  # recorded after the pose's joints: the frames again, with it
             self._tool = dict(message)

@@ -14,6 +14,11 @@ MCAP looks like watching it live.
   each segment replays on its own.
 - ``/campaign/residual_mm`` (``katanad.Residuals``): with each of those, every measured pose's
   residual (mm) by pose index, for the layout's plot.
+- ``/arm/frames`` (``foxglove.FrameTransforms``): at every recorded joint state (a measured pose,
+  a verification or ISO 9283 target, ``JOINT_TOPICS``) and at every model change, the URDF's link
+  chain (``katanad.interchange.urdf.chain_frames``) from the model the arm holds, so a replay
+  poses the URDF where the arm stood. (The live view's ``/tf`` carries the same chain, and
+  follows the arm during moves too.)
 
 Geometric predictions (``forward_kinematics`` of the 23 parameters), as the URDF is geometric.
 The cost per pose is one pose's forward kinematics and one marker; every pose's only when the
@@ -30,7 +35,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from katanad import payloads
-from katanad.arm.ros_joints import arm_urdf
+from katanad.arm.ros_joints import arm_ros_joints, arm_urdf
+from katanad.interchange.urdf import chain_frames, joint_origins
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import NOMINAL, FloatArray, parameters_from_mapping
 
@@ -42,6 +48,9 @@ log = logging.getLogger(__name__)
 
 #: What ``CampaignScene.shown`` returns: (topic, message) pairs.
 Shown = list[tuple[str, payloads.Payload]]
+#: Recorded topics whose messages carry the arm's joint angles (``q_deg``).
+JOINT_TOPICS = ("/katana/joints", "/campaign/verification", "/iso9283/attained")
+ARM_FRAMES = "/arm/frames"
 
 
 def kni_config_of(plan: Plan) -> Path | None:
@@ -76,7 +85,10 @@ class CampaignScene:
     ) -> None:
         self._source = source
         self._kni_config = kni_config
+        self._joints = arm_ros_joints(kni_config)
         self._held: FloatArray = NOMINAL.copy()  # until the first /arm/parameters
+        self._origins = joint_origins(self._held, self._joints)
+        self._standing: FloatArray | None = None  # the joints last recorded
         self._calibrated: FloatArray | None = None
         self._q: dict[int, FloatArray] = {}
         self._measured: dict[int, FloatArray] = {}
@@ -106,11 +118,15 @@ class CampaignScene:
             return []
 
     def _derive(self, topic: str, message: Mapping[str, Any]) -> Shown:
+        if topic in JOINT_TOPICS:
+            self._standing = np.array(message["q_deg"], dtype=float)
+            return self._frames()
         if topic == "/arm/parameters":
             self._held = parameters_from_mapping(message["parameters"])
+            self._origins = joint_origins(self._held, self._joints)
             action = str(message["action"])
             description = robot_description(self._source, action, self._held, self._kni_config)
-            shown: Shown = [("/robot_description", description)]
+            shown: Shown = [("/robot_description", description), *self._frames()]
             if self._calibrated is None and self._measured:  # drawn against the held model
                 shown += self._every_marker()
             return shown
@@ -124,6 +140,13 @@ class CampaignScene:
             self._calibrated = parameters_from_mapping(message["parameters"])
             return self._every_marker()
         return []
+
+    def _frames(self) -> Shown:
+        """The link chain at the joints last recorded, from the model held (none before)."""
+        if self._standing is None:
+            return []
+        chain = chain_frames(self._origins, self._joints, self._standing)
+        return [(ARM_FRAMES, payloads.frame_transforms(chain))]
 
     def _every_marker(self) -> Shown:
         """Every pose's marker anew, against the model they are now drawn for."""

@@ -51,6 +51,7 @@ TOPICS: Mapping[str, str] = {
     "/robot_description": "katanad.RobotDescription",
     "/campaign/residuals": "foxglove.SceneUpdate",
     "/campaign/residual_mm": "katanad.Residuals",
+    "/arm/frames": "foxglove.FrameTransforms",
 }
 
 
