@@ -42,6 +42,14 @@ $(AJV): tests/ajv/package.json tests/ajv/package-lock.json
 	npm ci --prefix tests/ajv --ignore-scripts --no-audit --no-fund --prefer-offline --silent
 	touch $(AJV)
 
+# The live-view test holds katanad's server against Foxglove's own protocol client
+# (@foxglove/ws-protocol, with ws), from the lock file, the same way.
+FOXGLOVE_WS := tests/foxglove_ws/node_modules/.installed
+
+$(FOXGLOVE_WS): tests/foxglove_ws/package.json tests/foxglove_ws/package-lock.json
+	npm ci --prefix tests/foxglove_ws --ignore-scripts --no-audit --no-fund --prefer-offline --silent
+	touch $(FOXGLOVE_WS)
+
 # Many tests run katanad as a subprocess. Where PYTHONDONTWRITEBYTECODE is
 # set (as on the lab's CI machines) none of them caches its bytecode, so each would compile
 # katanad from source at start-up (about a third of a second): compile it once, first. pytest
@@ -52,13 +60,13 @@ $(AJV): tests/ajv/package.json tests/ajv/package-lock.json
 # worksteal were each as slow or slower, and the extra load made heartbeat tests flaky.)
 PYTEST := env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest
 
-test: lint $(AJV)
+test: lint $(AJV) $(FOXGLOVE_WS)
 	$(BIN)/python -m compileall -q katanad drivers protocols
 	$(PYTEST) -q -n auto
 
 # The edit-run loop: lint, types, and the tests that took under a second when last run (each
 # run records every test's time in .pytest-durations.json; before any run, all of them).
-check: lint $(AJV)
+check: lint $(AJV) $(FOXGLOVE_WS)
 	$(PYTEST) -q -n auto --quick
 
 # The benchmarks run in their own environment, with the peer libraries: pybotics 3 pins
@@ -78,4 +86,5 @@ bench: $(BENCH_STAMP)
 	$(BENCH_VENV)/bin/python tools/bench.py --markdown docs/BENCHMARKS.md
 
 clean:
-	rm -rf $(VENV) build *.egg-info .mypy_cache .pytest_cache .ruff_cache tests/ajv/node_modules
+	rm -rf $(VENV) build *.egg-info .mypy_cache .pytest_cache .ruff_cache tests/ajv/node_modules \
+	tests/foxglove_ws/node_modules

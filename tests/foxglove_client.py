@@ -15,6 +15,7 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 
 from katanad.drivers.rotations import matrix_of
+from katanad.recording.writer import schema_text
 
 
 @dataclass
@@ -109,3 +110,16 @@ def fetch_asset(ws: ClientConnection, uri: str, request_id: int) -> tuple[bool, 
             error, data = frame[10 : 10 + length], frame[10 + length :]
             return (True, data) if status == 0 else (False, error)
     raise AssertionError(f"no fetchAsset reply for {uri}")
+
+
+def assert_advertised(advertised: dict[str, dict[str, Any]], expected: dict[str, str]) -> None:
+    """Each topic of ``expected`` advertised with its schema (name -> protocols/schemas text),
+    JSON-encoded, with a JSON Schema."""
+    for topic, schema in expected.items():
+        channel = advertised[topic]
+        assert (channel["schemaName"], channel["encoding"], channel["schemaEncoding"]) == (
+            schema,
+            "json",
+            "jsonschema",
+        ), topic
+        assert json.loads(channel["schema"]) == json.loads(schema_text(schema)), topic

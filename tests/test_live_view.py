@@ -23,7 +23,7 @@ import pytest
 import yaml
 from campaign_plans import TRUTH, small_plan
 from cli import run_katanad
-from foxglove_client import follow, handshake, matrix, open_client
+from foxglove_client import assert_advertised, follow, handshake, matrix, open_client
 from netutil import free_port
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import ClientConnection, connect
@@ -32,7 +32,6 @@ from katanad.interchange.urdf import LINK_NAMES, TARGET_LINK
 from katanad.kinematics.forward import forward_kinematics
 from katanad.kinematics.model import parameters_from_mapping
 from katanad.recording.reader import read_recording
-from katanad.recording.writer import schema_text
 
 ROOT = Path(__file__).resolve().parents[1]
 LIVE = {
@@ -103,15 +102,7 @@ def test_a_client_sees_the_campaign_channels_frames_residuals_and_urdf(tmp_path:
     assert f"live view: ws://127.0.0.1:{port}" in stdout
 
     # The advertised channels, each with its schema from protocols/schemas, JSON-encoded.
-    advertised = {c["topic"]: c for c in got.channels.values()}
-    for topic, schema in LIVE.items():
-        channel = advertised[topic]
-        assert (channel["schemaName"], channel["encoding"], channel["schemaEncoding"]) == (
-            schema,
-            "json",
-            "jsonschema",
-        )
-        assert json.loads(channel["schema"]) == json.loads(schema_text(schema))
+    assert_advertised({c["topic"]: c for c in got.channels.values()}, LIVE)
 
     recording = read_recording(*sorted(out.glob("campaign-*.mcap")))
     measured = len(recording.poses)
