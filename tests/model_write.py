@@ -13,6 +13,7 @@ from typing import NamedTuple
 import canopen
 import numpy as np
 import yaml
+from plain_canopen import plain_network
 from tcp_cut import CutPoint
 
 from katanad.arm.canopen_arm import CanopenArm
@@ -155,7 +156,7 @@ def _dictionary(node: int) -> canopen.ObjectDictionary:
 
 def observe(port: int) -> dict[int, NodeModel]:
     """What every node works with now (RAM), read over socketcand by a plain canopen client."""
-    network = canopen.Network()
+    network = plain_network()
     nodes = {n: network.add_node(n, _dictionary(n)) for n in ALL_NODES}
     network.connect(interface="socketcand", channel="can0", host="127.0.0.1", port=port)
     try:

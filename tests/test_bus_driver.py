@@ -6,9 +6,9 @@ import threading
 import time
 from typing import TYPE_CHECKING
 
-import canopen
 import numpy as np
 import pytest
+from plain_canopen import plain_network
 
 from katanad.arm.canopen_arm import CanopenArm
 from katanad.arm.coding import (
@@ -301,7 +301,7 @@ def test_a_halted_arm_refuses_to_move_until_recovered(rig: Rig, arm: CanopenArm)
 
 def _observed_limits(channel: str, node_id: int) -> tuple[int, int]:
     """A node's 0x607D as a plain canopen client on the channel reads it."""
-    network = canopen.Network()
+    network = plain_network()
     node = network.add_node(node_id, str(eds_for_node(node_id)))
     network.connect(interface="virtual", channel=channel)
     try:

@@ -9,11 +9,11 @@ import uuid
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import canopen
 import numpy as np
 import pytest
 from bus_fixtures import sdo_downloads
 from model_write import EFFECTS_A, EFFECTS_B
+from plain_canopen import plain_network
 
 from katanad.arm.coding import SOFT_LIMITS_COUNTS, link_records
 from katanad.drivers.emulator.arm import ArmEmulator
@@ -54,7 +54,7 @@ def _same(a: StoredRecords, b: StoredRecords) -> None:
 
 def _observed_effects(channel: str) -> dict[int, tuple[float, float]]:
     """Every joint node's 0x2103 as a plain canopen client on the channel reads it."""
-    network = canopen.Network()
+    network = plain_network()
     nodes = {n: network.add_node(n, str(eds_for_node(n))) for n in co.JOINT_NODES}
     network.connect(interface="virtual", channel=channel)
     try:

@@ -9,12 +9,12 @@ import uuid
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import canopen
 import pytest
 from bus_fixtures import sdo_downloads
 from cli import run_katanad
 from emulator_process import emulator_process
 from model_write import socketcand_plan
+from plain_canopen import plain_network
 
 from katanad.arm.coding import SOFT_LIMITS_COUNTS, link_records
 from katanad.drivers.emulator.arm import ArmEmulator
@@ -68,7 +68,7 @@ def _old_memory(directory: Path, stamp: int) -> dict[str, dict[str, float | int]
 
 def _conventions(channel: str) -> dict[int, int]:
     """Every node's 0x2104 as a plain canopen client on the channel reads it."""
-    network = canopen.Network()
+    network = plain_network()
     nodes = {n: network.add_node(n, str(eds_for_node(n))) for n in co.ALL_NODES}
     network.connect(interface="virtual", channel=channel)
     try:

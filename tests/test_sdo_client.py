@@ -14,6 +14,7 @@ import can
 import canopen
 import pytest
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
+from plain_canopen import plain_network
 
 from katanad.drivers.katana.sdo import KatanaNode
 
@@ -73,7 +74,7 @@ def channel() -> Iterator[str]:
 
 
 def _read(node: canopen.RemoteNode, channel: str, subs: list[int]) -> list[int]:
-    network = canopen.Network()
+    network = plain_network()
     network.add_node(node)
     network.connect(interface="virtual", channel=channel)
     try:
