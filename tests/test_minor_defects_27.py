@@ -123,6 +123,22 @@ def test_a_refused_start_leaves_no_campaign_directory_of_its_own(tmp_path: Path)
     assert sorted(p.name for p in mine.iterdir()) == ["notes.txt"]
 
 
+def test_a_directory_holding_another_plan_is_refused_and_its_plan_kept(tmp_path: Path) -> None:
+    """Noticed at issue 27's close: ``--out DIR`` where DIR held a ``plan.yaml`` and no recording
+    ran the new plan but kept the old file, the one a ``--resume`` runs."""
+    directory = tmp_path / "campaign"
+    directory.mkdir()
+    theirs = yaml.safe_dump({"robot": "katana-minor-other", "poses": {"count": 30}})
+    (directory / "plan.yaml").write_text(theirs, encoding="utf-8")
+    plan = _plan_file(tmp_path, "katana-minor-plan")
+    refused = run_katanad("run-campaign", str(plan), "--out", str(directory))
+    assert refused.returncode == 2, refused.stdout + refused.stderr
+    assert f"{directory / 'plan.yaml'}: another plan than this campaign's" in refused.stderr
+    assert "Traceback" not in refused.stderr
+    assert (directory / "plan.yaml").read_text(encoding="utf-8") == theirs  # not overwritten
+    assert sorted(p.name for p in directory.iterdir()) == ["plan.yaml"]  # nothing recorded
+
+
 def _kni_lab(folder: Path) -> Path:
     """A fresh copy of the stock KNI configuration in ``folder``; its path."""
     folder.mkdir(parents=True)

@@ -6,7 +6,11 @@ import shutil
 import time
 from pathlib import Path
 
+import yaml
+
 from katanad.errors import InputError
+from katanad.interchange.yaml_input import read_yaml
+from katanad.plan import Plan, validate
 
 _MIN_FREE_BYTES = 50 * 2**20
 
@@ -45,3 +49,23 @@ def segment_path(directory: Path) -> Path:
     """The next recording segment of the campaign in ``directory`` (``campaign-NNN.mcap``)."""
     existing = sorted(directory.glob("campaign-*.mcap"))
     return directory / f"campaign-{len(existing) + 1:03d}.mcap"
+
+
+def keep_plan(directory: Path, plan: Plan) -> None:
+    """``plan`` as ``directory``'s ``plan.yaml``: the plan its campaign runs, and the one a
+    resume runs. A ``plan.yaml`` already there must be that plan: one of another (a user's file,
+    an earlier start into the directory) is refused, not kept as the record of a campaign that
+    ran another plan, and not overwritten."""
+    stored = directory / "plan.yaml"
+    if not stored.exists():
+        stored.write_text(yaml.safe_dump(plan.document(), sort_keys=False), encoding="utf-8")
+        return
+    try:
+        same = validate(read_yaml(stored), str(stored)).document() == plan.document()
+    except InputError:
+        same = False
+    if not same:
+        raise InputError(
+            f"{stored}: another plan than this campaign's; a campaign directory keeps the plan "
+            "it runs: choose another directory, or remove that file"
+        )

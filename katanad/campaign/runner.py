@@ -37,7 +37,7 @@ from katanad.arm import Arm, JointState
 from katanad.arm.backends import check_model_writable, planned_joint_limits
 from katanad.campaign.approach import Approach
 from katanad.campaign.check import check_first
-from katanad.campaign.directory import prepare_directory, segment_path
+from katanad.campaign.directory import keep_plan, prepare_directory, segment_path
 from katanad.campaign.ended import ended, failure, refuse_other_kind
 from katanad.campaign.hardware import Hardware, connect, move_to_pose, settle
 from katanad.campaign.iso_test import (
@@ -170,11 +170,7 @@ class Campaign:
         prepare_directory(self.directory)
         if not self.iso9283_only and self.plan.write_back.mode == "apply":  # now, not at the end
             check_model_writable(self.plan.bus)
-        plan_file = self.directory / "plan.yaml"
-        if not plan_file.exists():
-            plan_file.write_text(
-                yaml.safe_dump(self.plan.document(), sort_keys=False), encoding="utf-8"
-            )
+        keep_plan(self.directory, self.plan)
         work = self._iso9283_only() if self.iso9283_only else self._calibration()
         watched = functools.partial(replace, on_state=moving_joints(self.telemetry))
         if hardware is not None:  # the caller (the service) owns the bus and its lock
