@@ -101,3 +101,13 @@ def test_the_service_refuses_a_live_assets_directory_that_is_not_one_at_start(
     done = run_katanad("serve", "--config", str(config))
     assert done.returncode == 2, done.stdout + done.stderr
     assert f"{config}: live.assets: {tmp_path / 'x'} is not a directory" in done.stderr
+
+
+@pytest.mark.parametrize("live", [["--live", "0"], ["--live-assets", "share"]])
+def test_live_options_are_refused_with_daemon_naming_the_service_s_own_view(
+    tmp_path: Path, live: list[str]
+) -> None:
+    done = run_katanad("run-campaign", str(_plan(tmp_path)), "--daemon", *live)
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert "--live and --live-assets are not for --daemon" in done.stderr
+    assert "Traceback" not in done.stderr

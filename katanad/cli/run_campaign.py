@@ -268,6 +268,11 @@ def _run_on_service(args: argparse.Namespace) -> int:
         raise InputError(
             "--out and --resume are not for --daemon: the service keeps campaigns under its data directory"
         )
+    if args.live is not None or args.live_assets is not None:
+        raise InputError(
+            "--live and --live-assets are not for --daemon: the service's own live view (`live:` "
+            "in its config) shows the campaigns it runs"
+        )
     plan = load_plan(args.plan)
     doc = read_yaml(args.plan) or {}
     if plan.poses.file:  # resolved against the plan's folder, as load_plan does
