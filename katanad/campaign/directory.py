@@ -53,12 +53,15 @@ def segment_path(directory: Path) -> Path:
 
 def keep_plan(directory: Path, plan: Plan) -> None:
     """``plan`` as ``directory``'s ``plan.yaml``: the plan its campaign runs, and the one a
-    resume runs. A ``plan.yaml`` already there must be that plan: one of another (a user's file,
-    an earlier start into the directory) is refused, not kept as the record of a campaign that
-    ran another plan, and not overwritten."""
+    resume runs. Before anything is recorded, a ``plan.yaml`` already there must be that plan:
+    one of another (a user's file, an earlier start into the directory) is refused, not kept as
+    the record of a campaign that ran another plan, and not overwritten. Once recorded, the file
+    is the campaign's own (``Campaign.resume`` runs it)."""
     stored = directory / "plan.yaml"
     if not stored.exists():
         stored.write_text(yaml.safe_dump(plan.document(), sort_keys=False), encoding="utf-8")
+        return
+    if any(directory.glob("campaign-*.mcap")):
         return
     try:
         same = validate(read_yaml(stored), str(stored)).document() == plan.document()
