@@ -55,22 +55,19 @@ $(FOXGLOVE_WS): tests/foxglove_ws/package.json tests/foxglove_ws/package-lock.js
 # katanad from source at start-up (about a third of a second): compile it once, first. pytest
 # itself runs without it: it caches the test modules it rewrites for its assertions beside them
 # (tests/__pycache__), which every worker would otherwise redo at every run (5 s each).
-# One pytest worker per core and one more (pytest-xdist): every test has its own ports and
-# directories, and a good part of a test's time is spent waiting on a socket, an emulator's
-# clock or another process, which the extra worker fills. On the 2-core machine, warm checkout,
-# the same suite: 2 workers 309 s, 3 workers 227 s, 4 workers 240 s (2026-12-21). (Left out,
-# measured: mypy beside the tests, and xdist's worksteal.)
-WORKERS := $(shell $(PYTHON) -c 'import os; print(len(os.sched_getaffinity(0)) + 1)')
+# One pytest worker per core (pytest-xdist): every test has its own ports and directories.
+# (Measured and left out: a third worker on two cores, mypy beside the tests, and xdist's
+# worksteal were each as slow or slower, and the extra load made heartbeat tests flaky.)
 PYTEST := env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest
 
 test: lint $(AJV) $(FOXGLOVE_WS)
 	$(BIN)/python -m compileall -q katanad drivers protocols
-	$(PYTEST) -q -n $(WORKERS)
+	$(PYTEST) -q -n auto
 
 # The edit-run loop: lint, types, and the tests that took under a second when last run (each
 # run records every test's time in .pytest-durations.json; before any run, all of them).
 check: lint $(AJV) $(FOXGLOVE_WS)
-	$(PYTEST) -q -n $(WORKERS) --quick
+	$(PYTEST) -q -n auto --quick
 
 # The benchmarks run in their own environment, with the peer libraries: pybotics 3 pins
 # numpy < 2 (so pip picks roboticstoolbox-python 1.4.x, whose pgraph-python allows it), which the
