@@ -57,7 +57,9 @@ $(FOXGLOVE_WS): tests/foxglove_ws/package.json tests/foxglove_ws/package-lock.js
 # (tests/__pycache__), which every worker would otherwise redo at every run (5 s each).
 # One pytest worker per core (pytest-xdist): every test has its own ports and directories.
 # (Measured and left out: a third worker on two cores, mypy beside the tests, and xdist's
-# worksteal were each as slow or slower, and the extra load made heartbeat tests flaky.)
+# worksteal were each as slow or slower, and the extra load made heartbeat tests flaky. Tried
+# again 2026-12-21: 3 workers took 227 s against 309 s for 2 once, in a warm checkout, then
+# 413 s with a node's heartbeat lost in a fresh clone.)
 PYTEST := env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest
 
 test: lint $(AJV) $(FOXGLOVE_WS)
