@@ -185,12 +185,14 @@ def _figures(directory: Path) -> dict[str, Any]:
 
 def _noiseless_plan(tmp_path: Path) -> Path:
     """The small plan with a noiseless tracker: which frames a pose samples depends on timing,
-    so only without noise are two runs' figures equal to the last digit."""
+    so only without noise are two runs' figures equal to the last digit. 80 poses: long enough
+    for 50 visits even on a loaded machine (with 40, a run whose tests took twice their usual
+    time ended after 47)."""
     truth = yaml.safe_load(Path(TRUTH).read_text(encoding="utf-8"))
     truth["tracker"] = {"noise_mm": 0.0}
     path = tmp_path / "truth.yaml"
     path.write_text(yaml.safe_dump(truth), encoding="utf-8")
-    return write_plan(tmp_path, bus={"truth": str(path)})
+    return write_plan(tmp_path, bus={"truth": str(path)}, poses={"count": 80})
 
 
 def _silent_client(port: int) -> socket.socket:
@@ -258,7 +260,7 @@ def test_clients_that_come_and_go_or_never_read_change_nothing(tmp_path: Path) -
         visitor.join(timeout=30)
         silent.close()
     assert proc.returncode == 0, stdout + stderr
-    assert "campaign watched: done, 40/40 poses" in stdout
+    assert "campaign watched: done, 80/80 poses" in stdout
     assert len(visits) == 50 and all(visits), (len(visits), alone_s, watched_s)
     assert _figures(out) == _figures(alone)
     print(f"campaign alone {alone_s:.1f} s, with 50 visits and a silent client {watched_s:.1f} s")
