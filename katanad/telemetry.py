@@ -144,12 +144,13 @@ def moving_joints(
     ``rate_hz`` times a second while the arm moves."""
     from katanad import payloads  # the arm's types: only for a campaign, not for every command
 
-    last = [-math.inf]
+    last = -math.inf
 
     def publish(state: JointState) -> None:
+        nonlocal last
         now = time.monotonic()
-        if now - last[0] >= 1.0 / rate_hz:
-            last[0] = now
+        if now - last >= 1.0 / rate_hz:
+            last = now
             telemetry.publish("state/joints", payloads.joint_state(state))
 
     return publish
