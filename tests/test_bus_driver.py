@@ -207,6 +207,25 @@ def test_lost_node_detected_within_three_heartbeat_periods(rig: Rig, arm: Canope
     assert 2 * period <= detected <= 3 * period + 0.5
 
 
+def test_a_whole_bus_gone_quiet_is_named_within_three_heartbeat_periods(
+    rig: Rig, arm: CanopenArm
+) -> None:
+    """No node beats, so the driver cannot tell at first a quiet bus from its own notifier
+    being behind: it waits a period from the first check that found it so (checked here every
+    5 ms), which still names the bus lost at 3 periods."""
+    arm.check()
+    for node in co.ALL_NODES:
+        rig.emulator.silence(node)
+    silenced = time.monotonic()
+    with pytest.raises(NodeLostError, match="no heartbeat"):
+        while True:
+            arm.check()
+            time.sleep(0.005)
+    detected = time.monotonic() - silenced
+    period = arm.settings.heartbeat_ms / 1000.0
+    assert 2 * period <= detected <= 3 * period + 0.5
+
+
 def test_node_lost_during_a_move_halts_the_others(make_rig: RigFactory) -> None:
     rig = make_rig(speed=1.0, at_the_stops=True)
     arm = rig.connect()

@@ -98,3 +98,51 @@ def test_busy_port_is_a_fault() -> None:
     assert proc.returncode == 1
     assert "cannot listen on 127.0.0.1" in err
     assert "Traceback" not in err
+
+
+#: A master in its own process on the emulator's port (argv[1]), the nodes beating every 100 ms.
+#: Twice it computes for longer than 4 periods without letting go of the interpreter (a builtin
+#: summing a range runs as one C call), so its notifier thread cannot take a frame meanwhile;
+#: then it checks the bus every 5 ms for 200 ms.
+_BUSY_MASTER = """
+import sys, time
+from katanad.arm.canopen_arm import CanopenArm
+from katanad.drivers.katana.config import ArmSettings, BusConfig
+bus = BusConfig("socketcand", "can0", options={"host": "127.0.0.1", "port": int(sys.argv[1])})
+with CanopenArm(bus, ArmSettings(heartbeat_ms=100)) as arm:
+    n = 1_000_000
+    for _ in range(2):
+        arm.check()
+        time.sleep(0.2)
+        while True:
+            started = time.monotonic()
+            sum(range(n))
+            if time.monotonic() - started > 0.45:
+                break
+            n *= 2
+        for _ in range(40):
+            arm.check()
+            time.sleep(0.005)
+    print("every node heard", flush=True)
+"""
+
+
+def test_a_master_held_up_longer_than_the_heartbeat_limit_names_no_live_node_lost(
+    tmp_path: Path,
+) -> None:
+    """A long computation, or a loaded computer that does not run the process, can hold the
+    driver up for longer than the 3 silent periods that name a node lost, the nodes'
+    heartbeats waiting in its socket meanwhile. The first check after it must not call the arm
+    lost before the notifier has delivered them: it used to (every node 450-1050 ms unheard,
+    found so in 4 runs out of 4), and ended in-process campaigns on loaded machines."""
+    with emulator_process(tmp_path) as port:
+        master = subprocess.run(
+            [sys.executable, "-c", _BUSY_MASTER, str(port)],
+            env={**os.environ, "PYTHONPATH": str(ROOT)},
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+        )
+    assert master.returncode == 0, master.stderr
+    assert master.stdout == "every node heard\n"

@@ -22,7 +22,8 @@ class BusConfig:
 class ArmSettings:
     """Driver behaviour. Velocities are per joint, in joint degrees (the encoders' scale)."""
 
-    heartbeat_ms: int = 100  # written to every node's 0x1017; 3 silent periods = node lost
+    # Written to every node's 0x1017; 3 silent periods = node lost (NodeLink.check says when).
+    heartbeat_ms: int = 100
     boot_timeout_s: float = 5.0
     sync_timeout_s: float = 0.25  # wait for all TPDOs after one SYNC
     poll_period_s: float = 0.01  # SYNC rate while the arm moves (100 Hz)

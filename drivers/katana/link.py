@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from functools import partial
@@ -106,6 +106,10 @@ class NodeLink:
         self._referenced: set[int] = set()
         self._emcy: list[tuple[int, EmcyError]] = []
         self._round: dict[int, _Sample] | None = None  # the SYNC round in flight, if any
+        #: The bus timestamp (``time.time()``) of the newest frame the notifier delivered.
+        self._newest_frame_sent = 0.0
+        #: Since when (``time.monotonic()``) checks have found the notifier behind, if they do.
+        self._behind_since: float | None = None
         self.connected = False
         self.nodes: dict[int, canopen.RemoteNode] = {}
         #: Each node's identity, read by ``boot()``.
@@ -132,7 +136,7 @@ class NodeLink:
             ) from exc
         self.connected = True
         assert self._network.notifier is not None  # connect() made it
-        self._network.notifier.add_listener(_LinkWatch())
+        self._network.notifier.add_listener(_LinkWatch(self._on_frame))
 
     def close(self) -> None:
         """Disconnect and stop every bus thread. The drives keep the state they are in."""
@@ -217,23 +221,45 @@ class NodeLink:
     # -- faults ------------------------------------------------------------------------------
 
     def check(self) -> None:
-        """Raise the first pending fault: an EMCY, or a node silent for 3 heartbeat periods."""
+        """Raise the first pending fault: an EMCY, or a node silent for 3 heartbeat periods.
+
+        A silence can be this process's own. A process the machine did not run for a while (a
+        loaded computer, a long computation holding the interpreter) finds the nodes'
+        heartbeats queued for the notifier thread, not lost, and would name a live node lost
+        before the notifier had delivered them. So while the newest frame delivered was sent
+        more than 1.5 periods ago (the notifier is behind, or the whole bus is quiet), a silent
+        node is named only once that has lasted a period, counted from the first check that saw
+        it: long enough for a notifier that is only behind to catch up, whatever held the
+        process up. Never blocking: a halt is acted on as soon as ever. While frames are
+        current (other nodes beat), a silent node is named at once; when checks come often, a
+        whole bus gone quiet is still named at 3 periods."""
+        period = self.settings.heartbeat_ms / 1000.0
         with self._lock:
             if self._emcy:
                 node_id, entry = self._emcy.pop(0)
                 if entry.code == od.EMCY_FOLLOWING_ERROR:
                     raise FollowingError(node_id, f"following error (EMCY 0x{entry.code:04X})")
                 raise EmergencyError(node_id, entry.code, entry.get_desc())
-            limit = 3 * self.settings.heartbeat_ms / 1000.0
-            now = time.monotonic()
+            if time.time() - self._newest_frame_sent <= 1.5 * period:
+                self._behind_since = None
+            elif self._behind_since is None:
+                self._behind_since = time.monotonic()
+            since = self._behind_since
+            if since is None or time.monotonic() - since > period:
+                now = time.monotonic()
+                for node_id in ALL_NODES:
+                    silent = now - self._heartbeat_at[node_id]
+                    if silent > 3 * period:
+                        raise NodeLostError(node_id, f"no heartbeat for {silent * 1000:.0f} ms")
             for node_id in ALL_NODES:
-                silent = now - self._heartbeat_at[node_id]
-                if silent > limit:
-                    raise NodeLostError(node_id, f"no heartbeat for {silent * 1000:.0f} ms")
                 if self._nmt_state[node_id] != _OPERATIONAL:
                     raise NodeLostError(
                         node_id, f"left OPERATIONAL (NMT state {self._nmt_state[node_id]})"
                     )
+
+    def _on_frame(self, msg: can.Message) -> None:
+        """Every frame the notifier delivers, after canopen's callbacks: when it was sent."""
+        self._newest_frame_sent = msg.timestamp
 
     def clear_emergencies(self) -> None:
         """Forget the EMCYs not yet reported (their cause has been reset)."""
@@ -333,12 +359,17 @@ class NodeLink:
 
 
 class _LinkWatch(can.Listener):
-    """Takes python-can's notifier errors (a socketcand link that died), so the notifier thread
-    does not end with a traceback on the terminal. The error stays recorded in the notifier:
-    canopen raises it from the next send, which the driver turns into a BusError."""
+    """Tells the link each frame the notifier delivered (canopen's listener, added first, has
+    handled it by then), and takes python-can's notifier errors (a socketcand link that died),
+    so the notifier thread does not end with a traceback on the terminal. The error stays
+    recorded in the notifier: canopen raises it from the next send, which the driver turns
+    into a BusError."""
+
+    def __init__(self, on_frame: Callable[[can.Message], None]) -> None:
+        self.on_frame = on_frame
 
     def on_message_received(self, msg: can.Message) -> None:
-        pass
+        self.on_frame(msg)
 
     def on_error(self, exc: Exception) -> None:
         pass
