@@ -8,16 +8,26 @@ DEV_STAMP := $(VENV)/.installed-dev
 
 .PHONY: demo reproduce test check lint style bench clean
 
-$(STAMP): pyproject.toml
+# pip fetches one package at a time, and a fresh clone's install of the dev extra took 23-34 s
+# of `make test`, waiting on the registry; uv (from PyPI, into the venv) fetches them in parallel:
+# 14 s, 12 of them compiling the bytecode. The bytecode is compiled at install, as pip does:
+# where PYTHONDONTWRITEBYTECODE is set (CI), every test's subprocess would otherwise compile
+# numpy and the rest from source. Should uv not install, pip does the same job.
+UV := $(BIN)/uv
+define install
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet -e .
+	($(BIN)/python -m pip install --quiet 'uv>=0.9,<1' \
+	  && $(UV) pip install --quiet --compile-bytecode --python $(BIN)/python -e '$(1)') \
+	|| $(BIN)/python -m pip install --quiet -e '$(1)'
+endef
+
+$(STAMP): pyproject.toml
+	$(call install,.)
 	touch $(STAMP)
 
-# One pip run for the package and its dev extra (a second run would resolve everything again:
-# 8 s of a fresh clone's make test).
+# One install for the package and its dev extra (a second would resolve everything again).
 $(DEV_STAMP): pyproject.toml
-	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(call install,.[dev])
 	touch $(STAMP) $(DEV_STAMP)
 
 demo: $(STAMP)
