@@ -65,21 +65,22 @@ $(FOXGLOVE_WS): tests/foxglove_ws/package.json tests/foxglove_ws/package-lock.js
 # katanad from source at start-up (about a third of a second): compile it once, first. pytest
 # itself runs without it: it caches the test modules it rewrites for its assertions beside them
 # (tests/__pycache__), which every worker would otherwise redo at every run (5 s each).
-# One pytest worker per core (pytest-xdist): every test has its own ports and directories.
-# (Measured and left out: a third worker on two cores, mypy beside the tests, and xdist's
-# worksteal were each as slow or slower, and the extra load made heartbeat tests flaky. Tried
-# again 2026-12-21: 3 workers took 227 s against 309 s for 2 once, in a warm checkout, then
-# 413 s with a node's heartbeat lost in a fresh clone.)
+# pytest-xdist, one worker per core and one more: every test has its own ports and directories,
+# and much of a test's time waits on sockets and other processes (two workers keep the two
+# cores 70 % busy). On 2 cores, 2026-12-21, one warm checkout: 2 workers 294 s, 3 workers
+# 262 s. (A third worker tried before made heartbeat tests fail: that was the driver naming a
+# live node lost when the machine held its process up, fixed in drivers/katana/link.py.)
+WORKERS := $(shell echo $$(( $$(nproc) + 1 )))
 PYTEST := env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest
 
 test: lint $(AJV) $(FOXGLOVE_WS)
 	$(BIN)/python -m compileall -q katanad drivers protocols
-	$(PYTEST) -q -n auto
+	$(PYTEST) -q -n $(WORKERS)
 
 # The edit-run loop: lint, types, and the tests that took under a second when last run (each
 # run records every test's time in .pytest-durations.json; before any run, all of them).
 check: lint $(AJV) $(FOXGLOVE_WS)
-	$(PYTEST) -q -n auto --quick
+	$(PYTEST) -q -n $(WORKERS) --quick
 
 # The benchmarks run in their own environment, with the peer libraries: pybotics 3 pins
 # numpy < 2 (so pip picks roboticstoolbox-python 1.4.x, whose pgraph-python allows it), which the
