@@ -35,7 +35,10 @@ pytest_plugins = ("bus_fixtures",)
 # Short moves, sharply accelerated: in emulated real time each takes about a tenth of a second,
 # so a round's halts land before, during and between moves.
 POSES = (np.array([35.0, 60.0, -45.0, 20.0, -90.0]), np.array([39.0, 56.0, -41.0, 16.0, -86.0]))
-SETTINGS = ArmSettings(heartbeat_ms=100, boot_timeout_s=3.0, acceleration_deg_s2=800.0)
+# 250 ms heartbeats: the emulated nodes share this process with the two threads under test, and
+# on a loaded 2-core machine their heartbeat threads can wait a few hundred ms for the
+# interpreter (a run on five workers lost one at 399 ms). Heartbeats are not under test here.
+SETTINGS = ArmSettings(heartbeat_ms=250, boot_timeout_s=3.0, acceleration_deg_s2=800.0)
 ROUNDS = 20
 HALTS_PER_ROUND = 10
 _TPDO_1 = 0x180  # position actual value (INTEGER32) + statusword (UNSIGNED16) of node n: 0x180 + n
