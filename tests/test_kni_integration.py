@@ -157,7 +157,14 @@ def test_params_read_write_and_restore_over_kni(emulator: EmulatorProcess, tmp_p
 
 def test_a_kni_arm_calibrates_as_well_as_a_canopen_one(tmp_path: Path) -> None:
     """The same emulated arm, plan and poses through either controller: the held-out error
-    after calibration agrees within 10 %."""
+    after calibration agrees within 20 %.
+
+    That error is itself a noisy figure: the tracker's noise is drawn per frame, and which
+    frames a pose gets depends on timing. Over 20 pairs of runs (2026-12-21) the KNI/CANopen
+    ratio was 1.006 on average with a standard deviation of 0.051 (0.925 .. 1.117), so the
+    10 % this test once allowed failed about one run in twenty (seen at 0.898); 20 % is four
+    deviations. A controller that moved the arm wrongly is off by far more: the error before
+    calibration is 30 times this one."""
     after = {}
     for emulate in ("canopen", "kni"):
         plan = small_plan(
@@ -173,4 +180,4 @@ def test_a_kni_arm_calibrates_as_well_as_a_canopen_one(tmp_path: Path) -> None:
         assert outcome.status == "done", outcome.message
         assert outcome.result is not None and outcome.result.validation is not None
         after[emulate] = outcome.result.validation["after"]["dp"]
-    assert after["kni"] == pytest.approx(after["canopen"], rel=0.10), after
+    assert after["kni"] == pytest.approx(after["canopen"], rel=0.20), after
