@@ -348,3 +348,39 @@ def test_ctrl_c_in_the_first_half_second_prints_no_traceback(
         assert not re.search(r'File "[^"]*/katanad/', err), f"Ctrl-C after {delay} s:\n{err}"
         if "Traceback" in err:
             assert "KeyboardInterrupt" in err and "<frozen" in err, err
+
+
+#: The main thread pausing (a settle time) while a signal's handler sets the stop request, as
+#: ``run-campaign`` and ``check`` do: 300 times, the signal landing at a random moment of a
+#: loop of zero-length pauses, which spends most of its time inside the pause.
+_SIGNAL_IN_A_PAUSE = """
+import random, signal, threading
+from katanad.campaign.stop import StopRequested, pause
+rng = random.Random(5)
+for _ in range(300):
+    stop = threading.Event()
+    signal.signal(signal.SIGALRM, lambda *_: stop.set())
+    signal.setitimer(signal.ITIMER_REAL, rng.uniform(0.0005, 0.003))
+    try:
+        while True:
+            pause(stop, 0.0)
+    except StopRequested:
+        pass
+print("every stop acted on", flush=True)
+"""
+
+
+def test_a_stop_signal_landing_inside_a_pause_is_acted_on_never_hangs() -> None:
+    """The handler runs on the main thread wherever it is. ``pause`` used to wait on the
+    Event, so a handler landing while it held the Event's lock (not reentrant) waited for it
+    forever: the campaign hung, Ctrl-C and SIGTERM alike (seen once in a suite run, the test
+    above timing out with the campaign moving on). This script hung within its first trials."""
+    done = subprocess.run(
+        [sys.executable, "-c", _SIGNAL_IN_A_PAUSE],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == "every stop acted on\n"

@@ -105,7 +105,9 @@ def run_locally(
 
     def request_stop(signum: int, _frame: FrameType | None) -> None:
         # Flags only (the main thread may be in the middle of printing or of a bus call): the
-        # campaign halts the arm within one driver poll period.
+        # campaign halts the arm within one driver poll period. set() takes the Event's lock,
+        # which is safe because the main thread never waits on the Event
+        # (katanad.campaign.stop.pause polls it).
         stop.set()
         if campaign is not None:
             campaign.request_stop()
