@@ -37,6 +37,20 @@ def run_katanad(
     )
 
 
+def run_python(
+    source: str, *args: str, timeout: float = 60, env: Mapping[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
+    """``python -c SOURCE ARGS`` as a subprocess: a piece of katanad in a process of its own."""
+    return subprocess.run(
+        [sys.executable, "-c", source, *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+        env=None if env is None else dict(env),
+    )
+
+
 def kill_campaign_after(plan: Path, directory: Path, poses: int = 30) -> None:
     """``katanad run-campaign PLAN --out DIR`` as its own process, killed with SIGKILL once its
     first segment holds ``poses`` measured poses (within 90 s)."""

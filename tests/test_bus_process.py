@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli import run_python
 
 from katanad.arm.canopen_arm import CanopenArm
 from katanad.arm.coding import as_stored
@@ -136,13 +137,6 @@ def test_a_master_held_up_longer_than_the_heartbeat_limit_names_no_live_node_los
     lost before the notifier has delivered them: it used to (every node 450-1050 ms unheard,
     found so in 4 runs out of 4), and ended in-process campaigns on loaded machines."""
     with emulator_process(tmp_path) as port:
-        master = subprocess.run(
-            [sys.executable, "-c", _BUSY_MASTER, str(port)],
-            env={**os.environ, "PYTHONPATH": str(ROOT)},
-            capture_output=True,
-            text=True,
-            timeout=60,
-            check=False,
-        )
+        master = run_python(_BUSY_MASTER, str(port), env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert master.returncode == 0, master.stderr
     assert master.stdout == "every node heard\n"

@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 import yaml
 from campaign_plans import TRUTH, small_plan
+from cli import run_python
 from stock_arm import AT_THE_STOPS
 
 from katanad.campaign.hardware import Hardware, connect, start_emulators
@@ -375,12 +376,6 @@ def test_a_stop_signal_landing_inside_a_pause_is_acted_on_never_hangs() -> None:
     Event, so a handler landing while it held the Event's lock (not reentrant) waited for it
     forever: the campaign hung, Ctrl-C and SIGTERM alike (seen once in a suite run, the test
     above timing out with the campaign moving on). This script hung within its first trials."""
-    done = subprocess.run(
-        [sys.executable, "-c", _SIGNAL_IN_A_PAUSE],
-        capture_output=True,
-        text=True,
-        timeout=30,
-        check=False,
-    )
+    done = run_python(_SIGNAL_IN_A_PAUSE, timeout=30)
     assert done.returncode == 0, done.stderr
     assert done.stdout == "every stop acted on\n"
