@@ -10,7 +10,8 @@ DEV_STAMP := $(VENV)/.installed-dev
 
 # pip fetches one package at a time, and a fresh clone's install of the dev extra took 23-34 s
 # of `make test`, waiting on the registry; uv (from PyPI, into the venv) fetches them in parallel:
-# 14 s, 12 of them compiling the bytecode. The bytecode is compiled at install, as pip does:
+# 2 s to install uv, 12 s to install the rest (5 s without compiling). The bytecode is compiled
+# at install, as pip does:
 # where PYTHONDONTWRITEBYTECODE is set (CI), every test's subprocess would otherwise compile
 # numpy and the rest from source. Should uv not install, pip does the same job.
 UV := $(BIN)/uv

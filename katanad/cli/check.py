@@ -64,7 +64,9 @@ def run(args: argparse.Namespace) -> int:
     hardware: list[Hardware] = []
 
     def request_stop(signum: int, _frame: FrameType | None) -> None:
-        stop.set()  # flags only: the arm halts within one driver poll period
+        # Flags only: the arm halts within one driver poll period. set() takes the Event's
+        # lock, safe because the main thread never waits on it (campaign.stop.pause polls).
+        stop.set()
         for hw in hardware:
             hw.arm.request_halt()
 
